@@ -1,0 +1,306 @@
+"""Train DQN-family agents deterministically and move them around as bytes.
+
+``train`` builds the nominal env, constructs the SB3 model from a hyperparameter dict (see
+``presets.resolve_hparams``), learns with one torch thread on the CPU, and captures SB3's
+logger records in memory as the training curve. ``TrainedAgent`` wraps the model with the
+batched Q-function adapter the calibrators and the evaluation engine use (DESIGN.md §3).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import random
+import time
+import zipfile
+from collections.abc import Callable, Iterator, Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch as th
+from stable_baselines3 import DQN
+from stable_baselines3.common.logger import KVWriter, Logger
+from stable_baselines3.common.save_util import load_from_zip_file
+
+from ccalib.agents.algorithms import ALGO_CLASSES
+from ccalib.agents.presets import _check_algo, _check_env, validate_hparams
+
+QFn = Callable[[np.ndarray], np.ndarray]
+EnvFactory = Callable[[str, str], gym.Env]
+PHYSICS: tuple[str, ...] = ("consistent", "reference")
+
+
+class MemoryWriter(KVWriter):
+    """SB3 logger output that keeps every numeric record: ``curve[key] = [(timestep, value)]``."""
+
+    def __init__(self) -> None:
+        self.curve: dict[str, list[tuple[int, float]]] = {}
+
+    def write(
+        self,
+        key_values: dict[str, Any],
+        key_excluded: dict[str, tuple[str, ...]],
+        step: int = 0,
+    ) -> None:
+        for key, value in key_values.items():
+            # Only scalars belong on a curve (SB3 may also log strings, videos, figures).
+            if isinstance(value, bool) or not isinstance(value, int | float | np.number):
+                continue
+            self.curve.setdefault(key, []).append((int(step), float(value)))
+
+    def close(self) -> None:
+        """Nothing to release: the records live in ``self.curve``."""
+
+
+@contextlib.contextmanager
+def _isolated_global_state(threads: int = 1) -> Iterator[None]:
+    """Run with ``threads`` torch threads and restore torch's thread count and the global
+    ``random`` / numpy / torch RNG states afterwards.
+
+    SB3's ``seed=`` calls ``set_random_seed``, which seeds those global generators (and its
+    epsilon-greedy draws use ``np.random``); isolating them keeps a caller's RNGs untouched.
+    """
+    saved = (random.getstate(), np.random.get_state(), th.get_rng_state(), th.get_num_threads())
+    th.set_num_threads(threads)
+    try:
+        yield
+    finally:
+        random.setstate(saved[0])
+        np.random.set_state(saved[1])
+        th.set_rng_state(saved[2])
+        th.set_num_threads(saved[3])
+
+
+def _default_env_factory(env_id: str, physics: str) -> gym.Env:
+    """The nominal env: ``ccalib.envs.make_env`` when available, else ``gymnasium.make``.
+
+    At nominal parameters both physics modes are the same dynamics, so the fallback is exact.
+    """
+    try:
+        from ccalib.envs import make_env  # type: ignore[attr-defined]
+    except ImportError:
+        return gym.make(env_id)
+    return make_env(env_id, physics=physics)
+
+
+def q_function(model: DQN) -> QFn:
+    """Batched Q adapter on the ONLINE network: (B, obs_dim) float32 -> (B, n_actions) float32.
+
+    The thesis scores with the online Q (DESIGN.md §5). Runs under ``torch.inference_mode``.
+    """
+    obs_shape = tuple(model.observation_space.shape or ())
+    q_net = model.q_net
+    device = model.device
+
+    def q_fn(obs: np.ndarray) -> np.ndarray:
+        batch = np.asarray(obs, dtype=np.float32)
+        if batch.ndim != 1 + len(obs_shape) or batch.shape[1:] != obs_shape:
+            raise ValueError(
+                f"obs has shape {batch.shape}; allowed: (B, {', '.join(map(str, obs_shape))})"
+            )
+        with th.inference_mode():
+            return q_net(th.as_tensor(batch, device=device)).cpu().numpy()
+
+    return q_fn
+
+
+@dataclass
+class TrainedAgent:
+    """A trained SB3 model with its provenance and training curve.
+
+    ``curve[key]`` lists ``(timestep, value)`` for every SB3 logger key (``rollout/ep_rew_mean``,
+    ``train/loss``, ``rollout/exploration_rate``, ``train/cql_penalty`` for CQL, ...).
+    """
+
+    model: DQN
+    env_id: str
+    algo: str
+    seed: int | None
+    hparams: dict[str, Any]
+    curve: dict[str, list[tuple[int, float]]] = field(default_factory=dict)
+    train_seconds: float = float("nan")
+
+    def q_fn(self) -> QFn:
+        """(B, obs_dim) float32 -> (B, n_actions) float32 Q-values of the online network."""
+        return q_function(self.model)
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        """Greedy batched actions: (B, obs_dim) -> (B,) int64 argmax_a Q(s, a)."""
+        return self.q_fn()(obs).argmax(axis=1).astype(np.int64)
+
+    def to_bytes(self) -> bytes:
+        """The SB3 zip (weights, optimiser state, hyperparameters) as bytes."""
+        buffer = io.BytesIO()
+        self.model.save(buffer)
+        return buffer.getvalue()
+
+    @classmethod
+    def from_bytes(
+        cls,
+        blob: bytes,
+        env_id: str,
+        algo: str,
+        *,
+        seed: int | None = None,
+        hparams: Mapping[str, Any] | None = None,
+        curve: dict[str, list[tuple[int, float]]] | None = None,
+        train_seconds: float = float("nan"),
+    ) -> TrainedAgent:
+        """Load a ``to_bytes`` blob; checks it is an SB3 zip of ``algo`` with ``env_id``'s spaces.
+
+        Raises ``ValueError`` saying what is wrong (not a zip, no model data, other algorithm,
+        observation / action space mismatch). The SB3 zip holds cloudpickled objects: load
+        blobs from trusted sources only (as with any SB3 model).
+        """
+        _check_env(env_id)
+        _check_algo(algo)
+        if not isinstance(blob, bytes | bytearray):
+            raise ValueError(f"blob is a {type(blob).__name__}; allowed: bytes")
+        data = _read_model_data(bytes(blob), env_id)
+        stored_algo = data.get("ccalib_algo", "dqn")
+        if stored_algo != algo:
+            raise ValueError(f"model blob is a {stored_algo!r} model; expected algo={algo!r}")
+        _check_spaces(data, env_id)
+        with _isolated_global_state():
+            model = ALGO_CLASSES[algo].load(io.BytesIO(bytes(blob)), device="cpu")
+        return cls(
+            model=model,
+            env_id=env_id,
+            algo=algo,
+            seed=seed,
+            hparams=dict(hparams or {}),
+            curve=dict(curve or {}),
+            train_seconds=train_seconds,
+        )
+
+
+def _read_model_data(blob: bytes, env_id: str) -> dict[str, Any]:
+    """The SB3 zip's class-parameter dict, or a ``ValueError`` saying why there is none."""
+    try:
+        data, _, _ = load_from_zip_file(io.BytesIO(blob), device="cpu")
+    except (ValueError, zipfile.BadZipFile, EOFError, KeyError, RuntimeError, OSError) as e:
+        raise ValueError(
+            f"model blob for {env_id!r} is not a readable stable-baselines3 zip ({e})"
+        ) from e
+    if not data or "observation_space" not in data or "action_space" not in data:
+        raise ValueError(
+            f"model blob for {env_id!r} has no model data (observation/action spaces missing)"
+        )
+    return data
+
+
+_SPACES: dict[str, tuple[gym.Space, gym.Space]] = {}
+
+
+def _env_spaces(env_id: str) -> tuple[gym.Space, gym.Space]:
+    """(observation_space, action_space) of ``gymnasium.make(env_id)``, cached."""
+    if env_id not in _SPACES:
+        env = gym.make(env_id)
+        _SPACES[env_id] = (env.observation_space, env.action_space)
+        env.close()
+    return _SPACES[env_id]
+
+
+def _check_spaces(data: Mapping[str, Any], env_id: str) -> None:
+    """Raise ``ValueError`` if the stored spaces are not ``env_id``'s."""
+    obs_space, act_space = _env_spaces(env_id)
+    for name, stored, expected in (
+        ("observation", data["observation_space"], obs_space),
+        ("action", data["action_space"], act_space),
+    ):
+        if stored != expected:
+            raise ValueError(
+                f"model {name} space {stored} does not match {env_id!r}'s {name} space {expected}"
+            )
+
+
+def _check_physics(physics: str) -> None:
+    if physics not in PHYSICS:
+        raise ValueError(f"physics={physics!r} is unknown; allowed: {list(PHYSICS)}")
+
+
+def build_model(env: gym.Env, algo: str, seed: int, hparams: Mapping[str, Any]) -> DQN:
+    """Construct the SB3 model of ``algo`` on ``env`` from validated ``hparams``, CPU, seeded."""
+    hp = dict(hparams)
+    kwargs: dict[str, Any] = {
+        key: hp[key]
+        for key in (
+            "learning_rate",
+            "batch_size",
+            "buffer_size",
+            "learning_starts",
+            "gamma",
+            "target_update_interval",
+            "train_freq",
+            "gradient_steps",
+            "exploration_fraction",
+            "exploration_final_eps",
+            "exploration_initial_eps",
+            "tau",
+            "max_grad_norm",
+        )
+    }
+    if algo == "cql":
+        kwargs["cql_beta"] = hp["cql_beta"]
+    return ALGO_CLASSES[algo](
+        "MlpPolicy",
+        env,
+        policy_kwargs={"net_arch": list(hp["net_arch"])},
+        seed=seed,
+        device="cpu",
+        verbose=0,
+        **kwargs,
+    )
+
+
+def train(
+    env_id: str,
+    algo: str,
+    seed: int,
+    hparams: Mapping[str, Any],
+    physics: str = "consistent",
+    env_factory: EnvFactory | None = None,
+    *,
+    log_interval: int = 1,
+) -> TrainedAgent:
+    """Train ``algo`` on the nominal ``env_id`` for ``hparams["total_timesteps"]`` steps.
+
+    Deterministic for a seed on a given machine: one torch thread, CPU, SB3 ``seed`` (network
+    init, exploration, replay sampling) and the env seeded through SB3's ``VecEnv.seed``.
+    ``hparams`` must be a complete dict (``resolve_hparams``); ``env_factory(env_id, physics)``
+    builds the env (default: ``ccalib.envs.make_env`` if present, else ``gymnasium.make``).
+    SB3's logger dumps every ``log_interval`` episodes into the returned ``curve``.
+    """
+    _check_env(env_id)
+    _check_algo(algo)
+    _check_physics(physics)
+    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
+        raise ValueError(f"seed={seed!r} is invalid; allowed: an integer >= 0")
+    if isinstance(log_interval, bool) or not isinstance(log_interval, int) or log_interval < 1:
+        raise ValueError(f"log_interval={log_interval!r} is invalid; allowed: an integer >= 1")
+    hp = validate_hparams(hparams, algo)
+    factory = env_factory if env_factory is not None else _default_env_factory
+    env = factory(env_id, physics)
+
+    writer = MemoryWriter()
+    with _isolated_global_state():
+        model = build_model(env, algo, int(seed), hp)
+        model.set_logger(Logger(folder=None, output_formats=[writer]))
+        start = time.perf_counter()
+        model.learn(total_timesteps=hp["total_timesteps"], log_interval=log_interval)
+        seconds = time.perf_counter() - start
+        # Flush what was recorded after the last episode-end dump (e.g. the final train/loss).
+        if model.logger.name_to_value:
+            model.dump_logs()
+    env.close()
+    return TrainedAgent(
+        model=model,
+        env_id=env_id,
+        algo=algo,
+        seed=int(seed),
+        hparams=hp,
+        curve=writer.curve,
+        train_seconds=seconds,
+    )
