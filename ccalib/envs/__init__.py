@@ -1,0 +1,47 @@
+"""Shift specifications, shifted single envs and batched (vectorised) dynamics."""
+
+from ccalib.envs.batched import (
+    BatchedAcrobot,
+    BatchedCartPole,
+    BatchedMountainCar,
+    EpisodeSim,
+    VectorLunarLander,
+    make_sim,
+)
+from ccalib.envs.single import EnginePowerWrapper, apply_shift, make_env
+from ccalib.envs.specs import (
+    ENV_IDS,
+    PARAMETERS,
+    PHYSICS_MODES,
+    SHIFTS,
+    TIME_LIMITS,
+    ShiftSpec,
+    episode_seed,
+    episode_seeds,
+    full_params,
+    thesis_grid,
+    validate_shift,
+)
+
+__all__ = [
+    "ENV_IDS",
+    "PARAMETERS",
+    "PHYSICS_MODES",
+    "SHIFTS",
+    "TIME_LIMITS",
+    "BatchedAcrobot",
+    "BatchedCartPole",
+    "BatchedMountainCar",
+    "EnginePowerWrapper",
+    "EpisodeSim",
+    "ShiftSpec",
+    "VectorLunarLander",
+    "apply_shift",
+    "episode_seed",
+    "episode_seeds",
+    "full_params",
+    "make_env",
+    "make_sim",
+    "thesis_grid",
+    "validate_shift",
+]
