@@ -144,13 +144,14 @@ def test_bootstrap_ci_equals_scipy_on_the_same_stream(ratios: np.ndarray, method
     headline, per-shift and 1-D intervals must agree to rounding (BCa included)."""
     reps, sp_method = 4000, {"percentile": "percentile", "bca": "BCa"}[method]
     cols = tuple(ratios.T)
-    ref = ss.bootstrap(cols, _headline_scipy, paired=True, n_resamples=reps,
-                       batch=_chunk(ratios), method=sp_method, rng=np.random.default_rng(3))  # fmt: skip
+    rng = np.random.default_rng(3)
+    kw = {"n_resamples": reps, "batch": _chunk(ratios), "method": sp_method, "rng": rng}
+    ref = ss.bootstrap(cols, _headline_scipy, paired=True, **kw)
     lo, hi = bootstrap_ci(ratios, reps=reps, seed=3, method=method)  # type: ignore[arg-type]
     np.testing.assert_allclose([lo, hi], ref.confidence_interval, rtol=1e-10)
 
-    ref = ss.bootstrap((ratios,), _trim, axis=0, n_resamples=reps, batch=_chunk(ratios),
-                       method=sp_method, rng=np.random.default_rng(3))  # fmt: skip
+    kw["rng"] = np.random.default_rng(3)
+    ref = ss.bootstrap((ratios,), _trim, axis=0, **kw)
     lo, hi = bootstrap_ci(ratios, "per_shift", reps=reps, seed=3, method=method)  # type: ignore[arg-type]
     np.testing.assert_allclose(lo, ref.confidence_interval.low, rtol=1e-10)
     np.testing.assert_allclose(hi, ref.confidence_interval.high, rtol=1e-10)
@@ -337,11 +338,11 @@ def test_probability_of_improvement_paired_brute_force() -> None:
     x = y + rng.normal(2, 10, size=y.shape)
     x[0, 0] = y[0, 0]  # a tie counts one half
     res = probability_of_improvement(x, y, reps=3000)
-    brute = np.array(
-        [np.mean([1.0 if a > b else 0.5 if a == b else 0.0 for a, b in zip(x[:, j], y[:, j])])
-         for j in range(5)]
-    )  # fmt: skip
-    np.testing.assert_allclose(res.per_shift, brute)
+    brute = np.zeros(5)
+    for j in range(5):
+        for a, b in zip(x[:, j], y[:, j], strict=True):
+            brute[j] += (1.0 if a > b else 0.5 if a == b else 0.0) / len(x)
+    np.testing.assert_allclose(res.per_shift, brute, rtol=1e-12)
     assert res.overall == pytest.approx(brute.mean())
     assert np.all(res.per_shift_lo <= res.per_shift) and np.all(res.per_shift <= res.per_shift_hi)
     assert res.overall_lo <= res.overall <= res.overall_hi
