@@ -19,6 +19,7 @@ from ccalib.envs.specs import (
     episode_seed,
     episode_seeds,
     full_params,
+    shift_spec,
     thesis_grid,
     validate_shift,
 )
@@ -42,6 +43,7 @@ __all__ = [
     "full_params",
     "make_env",
     "make_sim",
+    "shift_spec",
     "thesis_grid",
     "validate_shift",
 ]

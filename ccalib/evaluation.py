@@ -1,0 +1,268 @@
+"""Batched, paired evaluation of policies over a grid of environment shifts (thesis §5.1.3).
+
+All ``len(values) * episodes`` episodes of a policy run as one batch of a
+:class:`~ccalib.envs.EpisodeSim`; finished episodes leave the active set and the only Python
+loop is over time steps. Episode ``i`` at shift value index ``v`` starts from the reset seed
+``episode_seed(seed, v, i)`` for every policy (common random numbers, DESIGN §5), so two
+identical policies get identical returns and differences between policies are paired.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from ccalib.calibration.base import AdaptiveCalibrator, Calibrator, QFunction
+from ccalib.envs import EpisodeSim, episode_seeds, make_sim, shift_spec, validate_shift
+
+Policy = Callable[[np.ndarray], np.ndarray]
+"""``policy(obs)``: (B, obs_dim) float32 -> (B,) int actions (greedy, deterministic)."""
+
+
+@dataclass(frozen=True)
+class PolicyEvaluation:
+    """Results of one policy over a shift grid.
+
+    ``returns`` / ``lengths`` (V, E): undiscounted return and number of steps of episode e at
+    shift value v. ``action_change`` (V,): fraction of decisions where the chosen action
+    differs from argmax_a Q(s, a) at the same state. ``fallback`` (V,): fraction of the
+    offset look-ups, one per (state, action) pair, that hit the calibrator's fallback.
+    Both are 0 for the uncalibrated policy.
+    """
+
+    returns: np.ndarray
+    lengths: np.ndarray
+    action_change: np.ndarray
+    fallback: np.ndarray
+
+    @property
+    def mean_returns(self) -> np.ndarray:
+        """(V,) mean return per shift value."""
+        return self.returns.mean(axis=1)
+
+
+def _check_grid(env_id: str, param: str, values: Sequence[float] | np.ndarray) -> np.ndarray:
+    shift_spec(env_id, param)
+    grid = np.asarray(values, dtype=np.float64)
+    if grid.ndim != 1 or grid.size == 0:
+        raise ValueError(f"values must be a non-empty 1-D grid of {param} values, got {values!r}")
+    validate_shift(env_id, param, grid)
+    return grid
+
+
+def _check_count(name: str, value: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+        raise ValueError(f"{name}={value!r} must be a positive int")
+    return int(value)
+
+
+def paired_seeds(seed: int, n_values: int, episodes: int) -> np.ndarray:
+    """(V * E,) reset seeds, row-major over (value v, episode i): ``episode_seed(seed, v, i)``."""
+    vv, ii = np.meshgrid(np.arange(n_values), np.arange(episodes), indexing="ij")
+    return episode_seeds(seed, np.stack([vv.ravel(), ii.ravel()], axis=1))
+
+
+def _start_sims(
+    n_sims: int, env_id: str, param: str, grid: np.ndarray, episodes: int, seed: int, physics: str
+) -> list[EpisodeSim]:
+    """``n_sims`` simulators, each queued with the same V * E paired episodes."""
+    seeds = paired_seeds(seed, grid.shape[0], episodes)
+    values = np.repeat(grid, episodes)
+    sims = []
+    for _ in range(n_sims):
+        sim = make_sim(env_id, physics)
+        sim.begin(seeds, {param: values})
+        sims.append(sim)
+    return sims
+
+
+def _check_policy_actions(actions: np.ndarray, n: int, n_actions: int) -> np.ndarray:
+    a = np.asarray(actions)
+    if a.shape != (n,) or not np.issubdtype(a.dtype, np.integer):
+        raise ValueError(
+            f"policy must return a ({n},) integer array of actions, got shape {a.shape} "
+            f"dtype {a.dtype}"
+        )
+    return a
+
+
+def evaluate(
+    policy: Policy,
+    env_id: str,
+    param: str,
+    values: Sequence[float] | np.ndarray,
+    episodes: int,
+    seed: int,
+    physics: str = "consistent",
+) -> np.ndarray:
+    """Undiscounted returns (V, E) of ``policy`` at each shift value (DESIGN §3).
+
+    ``policy`` is called once per time step on the (B, obs_dim) float32 states of all running
+    episodes. Episodes are capped at the env's time limit.
+    """
+    grid = _check_grid(env_id, param, values)
+    episodes = _check_count("episodes", episodes)
+    (sim,) = _start_sims(1, env_id, param, grid, episodes, seed, physics)
+    returns = np.zeros(grid.shape[0] * episodes)
+    while not sim.finished:
+        ids = sim.ids
+        actions = _check_policy_actions(policy(sim.obs), ids.shape[0], sim.n_actions)
+        _, rewards, terminated, truncated = sim.step(actions)
+        returns[ids] += rewards
+        sim.retire(terminated | truncated)
+    return returns.reshape(grid.shape[0], episodes)
+
+
+def greedy(q_fn: QFunction, calibrator: Calibrator | None = None) -> Policy:
+    """The greedy policy argmax_a [Q(s, a) - delta(s, a)] (thesis §4.6.2 step 5) as a
+    (B, obs_dim) -> (B,) int64 callable; ``calibrator=None`` gives argmax_a Q(s, a)."""
+
+    def policy(obs: np.ndarray) -> np.ndarray:
+        q = np.asarray(q_fn(obs), dtype=np.float64)
+        if calibrator is not None:
+            q = q - calibrator.offsets(obs)
+        return q.argmax(axis=1)
+
+    return policy
+
+
+class _Tally:
+    """Per-shift-value counters of decisions, changed actions and fallback look-ups."""
+
+    def __init__(self, n_values: int) -> None:
+        self.decisions = np.zeros(n_values)
+        self.changed = np.zeros(n_values)
+        self.lookups = np.zeros(n_values)
+        self.fallbacks = np.zeros(n_values)
+
+    def add(self, groups: np.ndarray, changed: np.ndarray, fallback: np.ndarray | None) -> None:
+        v = self.decisions.shape[0]
+        self.decisions += np.bincount(groups, minlength=v)
+        self.changed += np.bincount(groups, weights=changed, minlength=v)
+        if fallback is not None:
+            self.lookups += np.bincount(groups, minlength=v) * fallback.shape[1]
+            self.fallbacks += np.bincount(groups, weights=fallback.sum(axis=1), minlength=v)
+
+    def fractions(self) -> tuple[np.ndarray, np.ndarray]:
+        change = np.divide(
+            self.changed, self.decisions, out=np.zeros_like(self.changed), where=self.decisions > 0
+        )
+        fb = np.divide(
+            self.fallbacks, self.lookups, out=np.zeros_like(self.fallbacks), where=self.lookups > 0
+        )
+        return change, fb
+
+
+def _q_values(q_fn: QFunction, obs: np.ndarray, n_actions: int) -> np.ndarray:
+    q = np.asarray(q_fn(obs), dtype=np.float64)
+    if q.shape != (obs.shape[0], n_actions):
+        raise ValueError(
+            f"q_fn must return ({obs.shape[0]}, {n_actions}) Q-values, got shape {q.shape}"
+        )
+    return q
+
+
+def evaluate_q_policies(
+    q_fn: QFunction,
+    calibrators: Mapping[str, Calibrator | None],
+    env_id: str,
+    param: str,
+    values: Sequence[float] | np.ndarray,
+    episodes: int,
+    seed: int,
+    physics: str = "consistent",
+    gamma: float = 0.99,
+) -> dict[str, PolicyEvaluation]:
+    """Evaluate the greedy policy of ``q_fn`` under each calibrator, on paired episodes.
+
+    ``calibrators``: name -> fitted :class:`Calibrator`, or None for the uncalibrated greedy
+    policy. Each step makes one ``q_fn`` call on the concatenated running states of all
+    policies. An :class:`AdaptiveCalibrator` gets ``start(V)`` once, then per step
+    ``online_offsets`` and ``update`` with groups = shift value index and TD targets
+    y = r + gamma (1 - terminated) max_a' Q(s', a') from one more batched ``q_fn`` call on the
+    next states of all adaptive policies (thesis §5.3.5). All E episodes of a shift value run
+    in parallel, so each update sees one step of every running episode of that group.
+    """
+    if not calibrators:
+        raise ValueError("calibrators is empty: give at least one policy (None = uncalibrated)")
+    if not 0.0 <= float(gamma) <= 1.0:
+        raise ValueError(f"gamma={gamma!r} must lie in [0, 1]")
+    grid = _check_grid(env_id, param, values)
+    episodes = _check_count("episodes", episodes)
+    names = list(calibrators)
+    cals = [calibrators[n] for n in names]
+    for name, cal in zip(names, cals, strict=True):
+        if cal is not None and not isinstance(cal, Calibrator):
+            raise ValueError(f"calibrators[{name!r}] is not a Calibrator (got {type(cal)!r})")
+    n_values, n_total = grid.shape[0], grid.shape[0] * episodes
+    sims = _start_sims(len(names), env_id, param, grid, episodes, seed, physics)
+    n_actions = sims[0].n_actions
+    adaptive = [isinstance(c, AdaptiveCalibrator) for c in cals]
+    online = [c.start(n_values) if a else None for c, a in zip(cals, adaptive, strict=True)]
+    returns = np.zeros((len(names), n_total))
+    lengths = np.zeros((len(names), n_total), dtype=np.int64)
+    tallies = [_Tally(n_values) for _ in names]
+
+    while not all(s.finished for s in sims):
+        running = [p for p, s in enumerate(sims) if not s.finished]
+        obs = [sims[p].obs for p in running]
+        q_all = _q_values(q_fn, np.concatenate(obs), n_actions)
+        bounds = np.cumsum([0] + [o.shape[0] for o in obs])
+        steps = []
+        for j, p in enumerate(running):
+            sim, cal, q = sims[p], cals[p], q_all[bounds[j] : bounds[j + 1]]
+            groups = sim.ids // episodes
+            greedy_a = q.argmax(axis=1)
+            if cal is None:
+                actions, fb = greedy_a, None
+            else:
+                if adaptive[p]:
+                    off, fb = cal.online_offsets(online[p], obs[j], groups)  # type: ignore[attr-defined]
+                else:
+                    off, fb = cal.offsets_with_fallback(obs[j])
+                actions = (q - off).argmax(axis=1)
+            tallies[p].add(groups, actions != greedy_a, None if fb is None else np.asarray(fb))
+            ids = sim.ids
+            next_obs, rewards, terminated, truncated = sim.step(actions)
+            returns[p, ids] += rewards
+            lengths[p, ids] += 1
+            steps.append((p, obs[j], actions, q, next_obs, rewards, terminated, groups))
+            sim.retire(terminated | truncated)
+        _update_adaptive(q_fn, n_actions, gamma, cals, online, adaptive, steps)
+
+    out = {}
+    for p, name in enumerate(names):
+        change, fb = tallies[p].fractions()
+        out[name] = PolicyEvaluation(
+            returns=returns[p].reshape(n_values, episodes),
+            lengths=lengths[p].reshape(n_values, episodes),
+            action_change=change,
+            fallback=fb,
+        )
+    return out
+
+
+def _update_adaptive(
+    q_fn: QFunction,
+    n_actions: int,
+    gamma: float,
+    cals: list[Calibrator | None],
+    online: list[object],
+    adaptive: list[bool],
+    steps: list[tuple],
+) -> None:
+    """Online update of every adaptive calibrator after one step, one q_fn call for all."""
+    todo = [s for s in steps if adaptive[s[0]]]
+    if not todo:
+        return
+    q_next = _q_values(q_fn, np.concatenate([s[4] for s in todo]), n_actions).max(axis=1)
+    start = 0
+    for p, obs, actions, q, next_obs, rewards, terminated, groups in todo:
+        stop = start + next_obs.shape[0]
+        # a time-limit truncation bootstraps; only a true termination cuts the target (DESIGN §5)
+        targets = rewards + gamma * (1.0 - terminated) * q_next[start:stop]
+        q_taken = q[np.arange(actions.shape[0]), actions]
+        cals[p].update(online[p], obs, actions, q_taken, targets, groups)  # type: ignore[union-attr]
+        start = stop
