@@ -1,0 +1,117 @@
+"""Nonconformity scores and their targets (thesis §4.5.1, §5.3.2-5.3.3; DESIGN §5).
+
+TD target (default): y = r + gamma (1 - terminated) max_a' Q(s', a'); a time-limit truncation
+bootstraps unless ``truncation_as_terminal`` (the thesis code's behaviour, facts.md).
+MC target: the discounted return to the episode end, computed backward per episode; an
+episode whose last transition is neither terminated nor truncated (the trailing, incomplete
+episode of a buffer) is dropped; an episode ending in truncation uses the discounted return
+actually observed (no bootstrap), so its targets are biased low near the cut.
+Signed score: Q(s, a) - y (one-sided lower bound); unsigned: |Q(s, a) - y|.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.signal import lfilter
+
+from ccalib.calibration.base import QFunction
+from ccalib.calibration.transitions import Transitions
+
+SCORE_KINDS = ("signed", "unsigned")
+TARGET_KINDS = ("td", "mc")
+
+
+def check_choice(name: str, value: object, allowed: tuple[str, ...]) -> str:
+    """Raise ValueError unless ``value`` is one of ``allowed``."""
+    if value not in allowed:
+        raise ValueError(f"{name} must be one of {allowed}, got {value!r}")
+    return str(value)
+
+
+def check_gamma(gamma: float) -> float:
+    """A discount factor in [0, 1]."""
+    if not isinstance(gamma, int | float | np.floating) or not 0.0 <= float(gamma) <= 1.0:
+        raise ValueError(f"gamma must be a float in [0, 1], got {gamma!r}")
+    return float(gamma)
+
+
+def q_values(q_fn: QFunction, obs: np.ndarray, batch_size: int = 8192) -> np.ndarray:
+    """Evaluate ``q_fn`` on (N, obs_dim) states in chunks -> (N, n_actions) float64."""
+    out = []
+    for start in range(0, obs.shape[0], batch_size):
+        chunk = obs[start : start + batch_size]
+        q = np.asarray(q_fn(chunk), dtype=np.float64)
+        if q.ndim != 2 or q.shape[0] != chunk.shape[0]:
+            raise ValueError(
+                f"q_fn must return (B, n_actions) for (B, obs_dim) input; for B={chunk.shape[0]} "
+                f"it returned shape {q.shape}"
+            )
+        out.append(q)
+    return np.concatenate(out, axis=0)
+
+
+def td_targets(
+    t: Transitions, q_fn: QFunction, gamma: float, truncation_as_terminal: bool = False
+) -> np.ndarray:
+    """(N,) TD targets y = r + gamma (1 - done) max_a' Q(s', a') (thesis §4.5.1).
+
+    ``done`` is ``terminated`` (default) or ``terminated | truncated``.
+    """
+    gamma = check_gamma(gamma)
+    done = t.terminated | t.truncated if truncation_as_terminal else t.terminated
+    next_v = q_values(q_fn, t.next_obs).max(axis=1)
+    return t.rewards + gamma * (~done) * next_v
+
+
+def mc_targets(t: Transitions, gamma: float) -> tuple[np.ndarray, np.ndarray]:
+    """Discounted returns to episode end (thesis Theorem 1, §5.3.3).
+
+    Returns ``(targets, valid)``: (N,) float64 and (N,) bool; ``valid`` is False on the
+    transitions of incomplete episodes (last step neither terminated nor truncated), whose
+    target is NaN.
+    """
+    gamma = check_gamma(gamma)
+    ids = t.episode_ids
+    starts = np.flatnonzero(np.concatenate([[True], ids[1:] != ids[:-1]]))
+    ends = np.concatenate([starts[1:], [ids.size]])
+    targets = np.full(ids.size, np.nan)
+    valid = np.zeros(ids.size, dtype=bool)
+    for lo, hi in zip(starts, ends, strict=True):
+        last = hi - 1
+        if not (t.terminated[last] or t.truncated[last]):
+            continue  # incomplete episode: its return is unknown
+        # G_t = r_t + gamma G_{t+1}: a first-order IIR filter run on the reversed rewards
+        targets[lo:hi] = lfilter([1.0], [1.0, -gamma], t.rewards[lo:hi][::-1])[::-1]
+        valid[lo:hi] = True
+    return targets, valid
+
+
+def scores(
+    t: Transitions,
+    q_fn: QFunction,
+    gamma: float,
+    score: str = "signed",
+    target: str = "td",
+    truncation_as_terminal: bool = False,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Nonconformity scores of the transitions (thesis §4.5.1).
+
+    Returns ``(eps, valid)``: (N,) float64 scores (NaN where not valid) and (N,) bool validity
+    (all True for TD targets; MC drops incomplete episodes).
+    """
+    check_choice("score", score, SCORE_KINDS)
+    check_choice("target", target, TARGET_KINDS)
+    if target == "td":
+        y = td_targets(t, q_fn, gamma, truncation_as_terminal)
+        valid = np.ones(len(t), dtype=bool)
+    else:
+        y, valid = mc_targets(t, gamma)
+    q = q_values(q_fn, t.obs)
+    if q.shape[1] <= int(t.actions.max()) or int(t.actions.min()) < 0:
+        raise ValueError(
+            f"actions must lie in [0, n_actions={q.shape[1]}), got range "
+            f"[{int(t.actions.min())}, {int(t.actions.max())}]"
+        )
+    q_taken = q[np.arange(len(t)), t.actions]
+    eps = q_taken - y
+    return (np.abs(eps) if score == "unsigned" else eps), valid
