@@ -1,0 +1,331 @@
+"""The ``ccalib`` command line (DESIGN.md §3). Exit codes: 0 success, 2 invalid input, 1 failure."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+from service.spec import SpecError, load_spec
+
+app = typer.Typer(add_completion=False, no_args_is_help=True, help=__doc__)
+db_app = typer.Typer(help="Results database maintenance.", no_args_is_help=True)
+app.add_typer(db_app, name="db")
+out = Console()
+err = Console(stderr=True)
+
+Workspace_ = Annotated[
+    Path | None,
+    typer.Option(
+        "--workspace",
+        "-w",
+        help="Workspace folder [default: ./ccalib-workspace]",
+        envvar="CCALIB_WORKSPACE",
+        show_default=False,
+    ),
+]
+Db = Annotated[
+    str | None,
+    typer.Option(
+        "--db",
+        help="Results database URL [default: <workspace>/results.db]",
+        envvar="CCALIB_DB_URL",
+        show_default=False,
+    ),
+]
+Mlflow = Annotated[
+    str | None,
+    typer.Option(
+        "--mlflow",
+        help="MLflow tracking URI [default: <workspace>/mlflow.db]",
+        envvar="MLFLOW_TRACKING_URI",
+        show_default=False,
+    ),
+]
+RayAddress = Annotated[
+    str | None,
+    typer.Option(
+        "--ray-address",
+        help="Ray cluster address [default: a local Ray]",
+        envvar="RAY_ADDRESS",
+        show_default=False,
+    ),
+]
+
+
+def _fail(message: str, code: int) -> typer.Exit:
+    err.print(message, markup=False, highlight=False)
+    return typer.Exit(code)
+
+
+def _workspace(workspace: Path | None, db: str | None, mlflow: str | None):  # noqa: ANN202
+    from service.workspace import Workspace
+
+    return Workspace.resolve(workspace, db, mlflow)
+
+
+def _spec_or_exit(path: Path):  # noqa: ANN202
+    try:
+        return load_spec(path)
+    except SpecError as exc:
+        raise _fail(str(exc), 2) from None
+
+
+def _execute(spec, ws, ray_address: str | None, num_cpus: int | None, progress: bool) -> int:  # noqa: ANN001
+    from service.progress import ProgressDisplay
+    from service.report import build_report, job_failures, write_report
+    from service.scheduler import Driver, init_ray
+
+    store = ws.store()
+    tracker = ws.tracker(store)
+    init_ray(ray_address, num_cpus=num_cpus)
+    with ProgressDisplay(out, enabled=progress) as display:
+        driver = Driver(store, ws.artefacts(), tracker, on_progress=display.update)
+        summary = driver.run(spec)
+    rep = build_report(store, spec.name)
+    folder = write_report(store, rep, ws.reports, tracker)
+    print_report(rep)
+    for kind, key, error in job_failures(store, summary.experiment_id):
+        err.print(f"{kind} job {key[:12]}: {error}", markup=False)
+    out.print(
+        f"\nran {sum(summary.executed.values())} jobs in {summary.seconds:.0f} s "
+        f"({', '.join(f'{k}: {v}' for k, v in sorted(summary.executed.items())) or 'all reused'})"
+    )
+    out.print(f"results database: {ws.db_url}", markup=False)
+    out.print(f"MLflow store:     {ws.mlflow_uri}   (browse: ccalib ui)", markup=False)
+    out.print(f"report:           {folder / 'report.md'}", markup=False)
+    return 0 if summary.ok else 1
+
+
+def print_report(rep) -> None:  # noqa: ANN001
+    table = Table(title=f"{rep.name}: IQM improvement ratio over seeds ({rep.spec.env})")
+    for col in ("algo", "method", rep.spec.shift_param(), "IQM ratio", "95 % CI", "seeds"):
+        table.add_column(col, justify="right")
+    for r in rep.summary.itertuples():
+        where = "mean over grid" if r.scope == "overall" else f"{r.shift_value:g}"
+        style = "bold" if r.scope == "overall" else None
+        table.add_row(
+            r.algo,
+            r.method,
+            where,
+            f"{r.iqm:.3f}",
+            f"{r.ci_lo:.3f} – {r.ci_hi:.3f}",
+            str(r.n_seeds),
+            style=style,
+        )
+    out.print(table)
+    kept = rep.agents[rep.agents["kept"]]
+    out.print(f"seeds kept: {len(kept)} of {len(rep.agents)} ({', '.join(map(str, kept['seed']))})")
+
+
+@app.command()
+def run(
+    spec_path: Annotated[Path, typer.Argument(metavar="SPEC.yaml", help="Experiment spec")],
+    workspace: Workspace_ = None,
+    db: Db = None,
+    mlflow: Mlflow = None,
+    ray_address: RayAddress = None,
+    num_cpus: Annotated[int | None, typer.Option(help="CPUs of the local Ray")] = None,
+    progress: Annotated[bool, typer.Option(help="Live progress display")] = True,
+) -> None:
+    """Run an experiment (finished jobs are reused), then print its report."""
+    spec = _spec_or_exit(spec_path)  # validated before anything is written
+    ws = _workspace(workspace, db, mlflow)
+    raise typer.Exit(_execute(spec, ws, ray_address, num_cpus, progress))
+
+
+@app.command()
+def resume(
+    experiment: str,
+    workspace: Workspace_ = None,
+    db: Db = None,
+    mlflow: Mlflow = None,
+    ray_address: RayAddress = None,
+    num_cpus: Annotated[int | None, typer.Option(help="CPUs of the local Ray")] = None,
+    retry_failed: Annotated[bool, typer.Option(help="Retry failed and blocked jobs")] = False,
+    progress: Annotated[bool, typer.Option(help="Live progress display")] = True,
+) -> None:
+    """Continue an experiment from the database: finished jobs are never redone."""
+    from service.spec import ExperimentSpec
+
+    ws = _workspace(workspace, db, mlflow)
+    store = ws.store()
+    exp = store.experiment(experiment)
+    if exp is None:
+        raise _fail(f"no experiment named {experiment!r} in {ws.db_url}", 2)
+    if retry_failed:
+        store.unblock(exp.id)
+    raise typer.Exit(
+        _execute(ExperimentSpec.model_validate(exp.spec), ws, ray_address, num_cpus, progress)
+    )
+
+
+@app.command()
+def status(
+    experiment: Annotated[str | None, typer.Argument()] = None,
+    workspace: Workspace_ = None,
+    db: Db = None,
+) -> None:
+    """Jobs done / running / pending / failed per kind, for one or every experiment."""
+    from service.progress import status_table
+
+    ws = _workspace(workspace, db, None)
+    store = ws.store()
+    exps = store.experiments()
+    if experiment is not None:
+        exps = [e for e in exps if e.name == experiment]
+        if not exps:
+            raise _fail(f"no experiment named {experiment!r} in {ws.db_url}", 2)
+    if not exps:
+        out.print(f"no experiments in {ws.db_url}", markup=False)
+    for e in exps:
+        out.print(status_table(e.name, e.status, store.status_counts(e.id)))
+
+
+@app.command()
+def report(
+    experiments: Annotated[list[str], typer.Argument(help="One or more experiment names")],
+    workspace: Workspace_ = None,
+    db: Db = None,
+    mlflow: Mlflow = None,
+    out_dir: Annotated[Path | None, typer.Option("--out", help="Report folder")] = None,
+) -> None:
+    """Print an experiment's report and write it (Markdown, CSV, figures) and log it to MLflow."""
+    from service.report import build_report, write_report
+
+    ws = _workspace(workspace, db, mlflow)
+    store = ws.store()
+    tracker = ws.tracker(store)
+    for name in experiments:
+        try:
+            rep = build_report(store, name)
+        except KeyError as exc:
+            raise _fail(str(exc.args[0]), 2) from None
+        folder = write_report(store, rep, out_dir or ws.reports, tracker)
+        print_report(rep)
+        out.print(f"report: {folder / 'report.md'}", markup=False)
+
+
+@app.command()
+def ratios(
+    experiment: str,
+    fmt: Annotated[str, typer.Option("--format", help="table | csv | json")] = "table",
+    workspace: Workspace_ = None,
+    db: Db = None,
+) -> None:
+    """The per-seed improvement ratios of an experiment."""
+    from service.report import ratios_frame
+
+    if fmt not in ("table", "csv", "json"):
+        raise _fail(f"--format: unknown format {fmt!r}; allowed: table, csv, json", 2)
+    ws = _workspace(workspace, db, None)
+    store = ws.store()
+    exp = store.experiment(experiment)
+    if exp is None:
+        raise _fail(f"no experiment named {experiment!r} in {ws.db_url}", 2)
+    df = ratios_frame(store, exp.id)
+    if fmt == "csv":
+        sys.stdout.write(df.to_csv(index=False))
+    elif fmt == "json":
+        sys.stdout.write(df.to_json(orient="records") + "\n")
+    else:
+        table = Table(title=f"{experiment}: per-seed improvement ratios")
+        for col in df.columns:
+            table.add_column(col)
+        for row in df.itertuples(index=False):
+            table.add_row(*[f"{v:.4g}" if isinstance(v, float) else str(v) for v in row])
+        out.print(table)
+
+
+@app.command()
+def query(
+    sql: Annotated[str, typer.Argument(help="A read-only SQL statement")],
+    fmt: Annotated[str, typer.Option("--format", help="table | csv | json")] = "table",
+    workspace: Workspace_ = None,
+    db: Db = None,
+) -> None:
+    """Run a read-only SQL query against the results database (writes are refused)."""
+    from service.query import ReadOnlyError, run_query
+
+    if fmt not in ("table", "csv", "json"):
+        raise _fail(f"--format: unknown format {fmt!r}; allowed: table, csv, json", 2)
+    ws = _workspace(workspace, db, None)
+    try:
+        df = run_query(ws.db_url, sql)
+    except ReadOnlyError as exc:
+        raise _fail(str(exc), 2) from None
+    if fmt == "csv":
+        sys.stdout.write(df.to_csv(index=False))
+    elif fmt == "json":
+        sys.stdout.write(df.to_json(orient="records") + "\n")
+    else:
+        table = Table()
+        for col in df.columns:
+            table.add_column(str(col))
+        for row in df.itertuples(index=False):
+            table.add_row(*[str(v) for v in row])
+        out.print(table)
+
+
+@app.command()
+def ui(
+    workspace: Workspace_ = None,
+    mlflow: Mlflow = None,
+    port: Annotated[int, typer.Option(help="Port on 127.0.0.1")] = 5000,
+) -> None:
+    """Start the MLflow UI on 127.0.0.1 for the workspace's tracking store (Ctrl-C stops it)."""
+    ws = _workspace(workspace, None, mlflow)
+    if ws.mlflow_uri.startswith("http"):
+        out.print(f"the tracking server {ws.mlflow_uri} serves its own UI", markup=False)
+        raise typer.Exit(0)
+    cmd = [
+        sys.executable,
+        "-m",
+        "mlflow",
+        "ui",
+        "--backend-store-uri",
+        ws.mlflow_uri,
+        "--host",
+        "127.0.0.1",
+        "--port",
+        str(port),
+        "--workers",
+        "1",
+    ]
+    if ws.embedded_mlflow:
+        cmd += ["--default-artifact-root", ws.mlflow_artifacts.as_uri()]
+    out.print(f"MLflow UI on http://127.0.0.1:{port} (store {ws.mlflow_uri})", markup=False)
+    raise typer.Exit(subprocess.call(cmd))
+
+
+@db_app.command("upgrade")
+def db_upgrade(workspace: Workspace_ = None, db: Db = None) -> None:
+    """Create or migrate the results database schema to the latest revision."""
+    from service.store import current_revision, make_engine, upgrade
+
+    ws = _workspace(workspace, db, None)
+    ws.root.mkdir(parents=True, exist_ok=True)
+    engine = make_engine(ws.db_url)
+    before = current_revision(engine)
+    upgrade(engine)
+    after = current_revision(engine)
+    out.print(f"{ws.db_url}: {before or 'empty'} -> {after}", markup=False)
+
+
+def main() -> None:
+    os.environ.setdefault("RAY_DEDUP_LOGS", "0")
+    try:
+        app()
+    except SpecError as exc:  # pragma: no cover — specs are checked in the commands
+        err.print(str(exc), markup=False)
+        sys.exit(2)
+
+
+if __name__ == "__main__":
+    main()

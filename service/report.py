@@ -1,0 +1,314 @@
+"""Reports: per-seed ratios → IQM and bootstrap CIs (ccalib.stats) → tables, Markdown, figures.
+
+The headline per method is the mean over the shift grid of the per-shift IQM ratio, and its CI
+bootstraps that whole statistic, resampling seeds jointly across shift values (DESIGN.md §5).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+from sqlalchemy import select
+
+from service.models import Agent, Evaluation, ExperimentJob, Job, Ratio, Report
+from service.spec import ExperimentSpec
+from service.store import Store, utcnow
+
+
+@dataclass
+class ExperimentReport:
+    name: str
+    spec: ExperimentSpec
+    ratios: pd.DataFrame  # one row per (algo, method, seed, shift value)
+    summary: pd.DataFrame  # ccalib.stats.summarise output
+    agents: pd.DataFrame  # one row per trained agent: seed, algo, nominal_return, kept
+    evaluations: pd.DataFrame  # mean return per (agent, policy, shift value)
+    folder: Path | None = None
+
+    def headline(self) -> dict[str, dict[str, Any]]:
+        overall = self.summary[self.summary["scope"] == "overall"]
+        return {
+            f"{r.algo}/{r.method}": {
+                "iqm": r.iqm,
+                "ci_lo": r.ci_lo,
+                "ci_hi": r.ci_hi,
+                "n_seeds": int(r.n_seeds),
+            }
+            for r in overall.itertuples()
+        }
+
+
+def ratios_frame(store: Store, experiment_id: int) -> pd.DataFrame:
+    with store.session() as s:
+        rows = s.scalars(
+            select(Ratio)
+            .where(Ratio.experiment_id == experiment_id)
+            .order_by(Ratio.algo, Ratio.method, Ratio.seed, Ratio.shift_value)
+        )
+        cols = [
+            "env",
+            "algo",
+            "method",
+            "seed",
+            "shift_param",
+            "shift_value",
+            "mu_calibrated",
+            "mu_uncalibrated",
+            "r_min",
+            "ratio",
+            "below_r_min",
+        ]
+        return pd.DataFrame([{c: getattr(r, c) for c in cols} for r in rows], columns=cols)
+
+
+def agents_frame(store: Store, experiment_id: int, threshold: float) -> pd.DataFrame:
+    with store.session() as s:
+        keys = select(ExperimentJob.job_key).where(ExperimentJob.experiment_id == experiment_id)
+        rows = s.scalars(
+            select(Agent).where(Agent.job_key.in_(keys)).order_by(Agent.algo, Agent.seed)
+        )
+        data = [
+            {
+                "algo": a.algo,
+                "seed": a.seed,
+                "nominal_return": a.nominal_return,
+                "kept": a.nominal_return >= threshold,
+                "train_seconds": a.train_seconds,
+                "agent_key": a.job_key,
+            }
+            for a in rows
+        ]
+    return pd.DataFrame(
+        data, columns=["algo", "seed", "nominal_return", "kept", "train_seconds", "agent_key"]
+    )
+
+
+def evaluations_frame(store: Store, experiment_id: int) -> pd.DataFrame:
+    with store.session() as s:
+        links = {
+            link.job_key: link
+            for link in s.scalars(
+                select(ExperimentJob).where(ExperimentJob.experiment_id == experiment_id)
+            )
+        }
+        q = select(Evaluation, Agent).join(Agent, Agent.job_key == Evaluation.agent_key)
+        q = q.where(Evaluation.job_key.in_([k for k, v in links.items() if not v.skipped]))
+        data = []
+        for e, a in s.execute(q):
+            label = links[e.calibrator_key].label if e.calibrator_key else "uncalibrated"
+            data.append(
+                {
+                    "algo": a.algo,
+                    "seed": a.seed,
+                    "method": label,
+                    "shift_value": e.shift_value,
+                    "mean_return": e.mean_return,
+                    "std_return": e.std_return,
+                    "action_change": e.action_change,
+                    "fallback": e.fallback,
+                }
+            )
+    return pd.DataFrame(
+        data,
+        columns=[
+            "algo",
+            "seed",
+            "method",
+            "shift_value",
+            "mean_return",
+            "std_return",
+            "action_change",
+            "fallback",
+        ],
+    )
+
+
+def build_report(store: Store, name: str) -> ExperimentReport:
+    """Compute the report of experiment ``name`` from the store (no files written)."""
+    from ccalib.stats import summarise
+
+    exp = store.experiment(name)
+    if exp is None:
+        raise KeyError(f"no experiment named {name!r} in {store.url}")
+    spec = ExperimentSpec.model_validate(exp.spec)
+    ratios = ratios_frame(store, exp.id)
+    usable = ratios.dropna(subset=["ratio"])
+    if usable.empty:
+        summary = pd.DataFrame(
+            columns=[
+                "env",
+                "algo",
+                "method",
+                "scope",
+                "shift_value",
+                "iqm",
+                "ci_lo",
+                "ci_hi",
+                "n_seeds",
+            ]
+        )
+    else:
+        r = spec.report
+        summary = summarise(usable, reps=r.reps, level=r.level, seed=r.seed)
+    return ExperimentReport(
+        name,
+        spec,
+        ratios,
+        summary,
+        agents_frame(store, exp.id, spec.threshold()),
+        evaluations_frame(store, exp.id),
+    )
+
+
+def _fmt(x: float) -> str:
+    return "—" if x is None or not np.isfinite(x) else f"{x:.3f}"
+
+
+def markdown(rep: ExperimentReport, figures: list[str]) -> str:
+    spec = rep.spec
+    kept = rep.agents[rep.agents["kept"]]
+    lines = [
+        f"# {rep.name}",
+        "",
+        f"- env: `{spec.env}` (physics: {spec.physics}); shift `{spec.shift_param()}` over "
+        f"{len(spec.shift_values())} values; {spec.evaluation.episodes} paired episodes each",
+        f"- agents: {', '.join(spec.agents.algos)}; seeds kept {len(kept)} of {len(rep.agents)} "
+        f"(threshold {spec.threshold():g} on the nominal mean return): "
+        f"{', '.join(str(s) for s in kept['seed'])}",
+        f"- ratio = (mu_cal - r_min) / (mu_uncal - r_min), r_min = {spec.r_min():g}; IQM over "
+        f"seeds, {int(spec.report.level * 100)} % percentile bootstrap CI ({spec.report.reps} "
+        "resamples of seeds, jointly across shift values)",
+    ]
+    flagged = int(rep.ratios["below_r_min"].sum()) if len(rep.ratios) else 0
+    if flagged:
+        lines.append(f"- **{flagged} ratio rows flagged** (a mean return below r_min): not used")
+    lines += [
+        "",
+        "## Headline (mean over the shift grid of the per-shift IQM)",
+        "",
+        "| algo | method | IQM ratio | 95 % CI | seeds |",
+        "|---|---|---|---|---|",
+    ]
+    overall = rep.summary[rep.summary["scope"] == "overall"]
+    for r in overall.itertuples():
+        lines.append(
+            f"| {r.algo} | {r.method} | {_fmt(r.iqm)} | {_fmt(r.ci_lo)} – {_fmt(r.ci_hi)} | {r.n_seeds} |"
+        )
+    lines += ["", "## Per shift value", ""]
+    per = rep.summary[rep.summary["scope"] == "shift"]
+    for (algo, method), g in per.groupby(["algo", "method"], sort=True):
+        lines += [
+            f"### {algo} / {method}",
+            "",
+            f"| {spec.shift_param()} | IQM ratio | CI | seeds |",
+            "|---|---|---|---|",
+        ]
+        for r in g.itertuples():
+            lines.append(
+                f"| {r.shift_value:g} | {_fmt(r.iqm)} | {_fmt(r.ci_lo)} – {_fmt(r.ci_hi)} | {r.n_seeds} |"
+            )
+        lines.append("")
+    if len(rep.evaluations):
+        diag = (
+            rep.evaluations[rep.evaluations["method"] != "uncalibrated"]
+            .groupby(["algo", "method"])[["action_change", "fallback"]]
+            .mean()
+        )
+        if len(diag):
+            lines += [
+                "## Diagnostics (mean over seeds and shift values)",
+                "",
+                "| algo | method | actions changed | fallback look-ups |",
+                "|---|---|---|---|",
+            ]
+            for (algo, method), r in diag.iterrows():
+                lines.append(f"| {algo} | {method} | {r.action_change:.3f} | {r.fallback:.3f} |")
+            lines.append("")
+    for fig in figures:
+        lines += [f"![{Path(fig).stem}]({fig})", ""]
+    return "\n".join(lines) + "\n"
+
+
+def figures(rep: ExperimentReport, folder: Path) -> list[str]:
+    """Robustness curves and ratio-vs-shift curves as PNG + SVG; returns PNG file names."""
+    from ccalib import plots
+
+    names: list[str] = []
+    if len(rep.evaluations):
+        for algo, g in rep.evaluations.groupby("algo"):
+            stem = f"robustness-{algo}"
+            plots.robustness_curves(
+                g,
+                param=rep.spec.shift_param(),
+                nominal=_nominal(rep.spec),
+                title=f"{rep.spec.env} {algo}: mean return vs {rep.spec.shift_param()}",
+                save=folder / stem,
+            )
+            names.append(f"{stem}.png")
+    per = rep.summary[rep.summary["scope"] == "shift"]
+    if len(per):
+        for algo, g in per.groupby("algo"):
+            stem = f"ratio-{algo}"
+            plots.ratio_curves(
+                g,
+                param=rep.spec.shift_param(),
+                nominal=_nominal(rep.spec),
+                title=f"{rep.spec.env} {algo}: IQM improvement ratio",
+                save=folder / stem,
+            )
+            names.append(f"{stem}.png")
+    return names
+
+
+def _nominal(spec: ExperimentSpec) -> float | None:
+    from ccalib.envs import PARAMETERS
+
+    p = PARAMETERS[spec.env].get(spec.shift_param())
+    return None if p is None else float(p.nominal)
+
+
+def write_report(
+    store: Store, rep: ExperimentReport, reports_dir: Path, tracker: Any = None
+) -> Path:
+    """Write tables, figures and report.md to ``reports_dir/<experiment>/`` and record it."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    folder = Path(reports_dir) / rep.name
+    folder.mkdir(parents=True, exist_ok=True)
+    rep.ratios.to_csv(folder / "ratios.csv", index=False)
+    rep.summary.to_csv(folder / "summary.csv", index=False)
+    rep.agents.drop(columns=["agent_key"]).to_csv(folder / "agents.csv", index=False)
+    rep.evaluations.to_csv(folder / "evaluations.csv", index=False)
+    names = figures(rep, folder)
+    (folder / "report.md").write_text(markdown(rep, names))
+    rep.folder = folder
+    exp = store.experiment(rep.name)
+    assert exp is not None
+    headline = rep.headline()
+    with store.session() as s:
+        s.add(
+            Report(
+                experiment_id=exp.id,
+                created_at=utcnow(),
+                summary=json.loads(json.dumps(headline, default=float)),
+                path=str(folder),
+            )
+        )
+    if tracker is not None:
+        tracker.log_report(exp.id, rep.spec, headline, folder)
+    return folder
+
+
+def job_failures(store: Store, experiment_id: int) -> list[tuple[str, str, str]]:
+    with store.session() as s:
+        keys = select(ExperimentJob.job_key).where(ExperimentJob.experiment_id == experiment_id)
+        rows = s.scalars(
+            select(Job).where(Job.key.in_(keys), Job.status.in_(["failed", "blocked"]))
+        )
+        return [(j.kind, j.key, j.error or "") for j in rows]

@@ -1,0 +1,184 @@
+"""Recording what workers return: artefact files first, then one transaction per job.
+
+A job's result rows and its ``done`` status are committed together, so a result is recorded
+exactly once: a driver killed before the commit leaves the job to be redone, one killed after
+leaves it done. Artefact files are written (atomically) before the commit and are
+content-keyed, so a redone job overwrites them with identical bytes.
+"""
+
+from __future__ import annotations
+
+import json
+from typing import Any
+
+import numpy as np
+from sqlalchemy import select
+
+from service.artefacts import ArtefactStore
+from service.models import Agent, Calibrator, Evaluation, ExperimentJob, Job, Ratio
+from service.store import DONE, RUNNING, Store, upsert, utcnow
+from workers.tasks import returns_to_npz
+
+
+def _finish(s: Any, key: str) -> bool:
+    job = s.get(Job, key)
+    if job is None or job.status != RUNNING:
+        return False  # already recorded (or released): never record twice
+    now = utcnow()
+    job.status, job.error, job.finished_at = DONE, None, now
+    job.lease_owner = job.lease_expires_at = None
+    job.duration_s = (now - job.started_at).total_seconds() if job.started_at else None
+    return True
+
+
+def record_train(store: Store, art: ArtefactStore, job: Job, result: dict[str, Any]) -> bool:
+    p = job.payload
+    path = art.write(f"models/{job.key}.zip", result["model"])
+    art.write(f"models/{job.key}.curve.json", json.dumps(result.get("curve", {})).encode())
+    with store.session() as s:
+        if not _finish(s, job.key):
+            return False
+        upsert(
+            s,
+            Agent,
+            [
+                {
+                    "job_key": job.key,
+                    "env": p["env"],
+                    "physics": p["physics"],
+                    "algo": p["algo"],
+                    "seed": p["seed"],
+                    "hyperparameters": p["hparams"],
+                    "nominal_return": result["nominal_return"],
+                    "nominal_episodes": p["nominal_episodes"],
+                    "train_seconds": result["train_seconds"],
+                    "model_uri": str(path),
+                }
+            ],
+            ["job_key"],
+        )
+    return True
+
+
+def record_calibrate(store: Store, art: ArtefactStore, job: Job, result: dict[str, Any]) -> bool:
+    p = job.payload
+    path = art.write_dir(f"calibrators/{job.key}", result["files"])
+    with store.session() as s:
+        if not _finish(s, job.key):
+            return False
+        upsert(
+            s,
+            Calibrator,
+            [
+                {
+                    "job_key": job.key,
+                    "agent_key": p["agent"],
+                    "method": p["method"],
+                    "params": p["params"],
+                    "n_transitions": result["n_transitions"],
+                    "fit_seconds": result["fit_seconds"],
+                    "summary": _jsonable(result["summary"]),
+                    "artefact_uri": str(path),
+                }
+            ],
+            ["job_key"],
+        )
+    return True
+
+
+def record_evaluate(store: Store, art: ArtefactStore, job: Job, result: dict[str, Any]) -> bool:
+    p = job.payload
+    path = art.write(f"returns/{job.key}.npz", returns_to_npz(result))
+    returns = np.asarray(result["returns"], dtype=float)
+    rows = [
+        {
+            "job_key": job.key,
+            "agent_key": p["agent"],
+            "calibrator_key": p["calibrator"],
+            "shift_param": p["param"],
+            "shift_value": float(v),
+            "episodes": int(returns.shape[1]),
+            "mean_return": float(returns[i].mean()),
+            "std_return": float(returns[i].std()),
+            "action_change": float(result["action_change"][i]),
+            "fallback": float(result["fallback"][i]),
+            "returns_uri": str(path),
+        }
+        for i, v in enumerate(p["values"])
+    ]
+    with store.session() as s:
+        if not _finish(s, job.key):
+            return False
+        upsert(s, Evaluation, rows, ["job_key", "shift_value"])
+    return True
+
+
+RECORDERS = {"train": record_train, "calibrate": record_calibrate, "evaluate": record_evaluate}
+
+
+def refresh_ratios(store: Store, experiment_id: int, r_min: float) -> int:
+    """(Re)compute the per-seed improvement ratios of every calibrated evaluation of the
+    experiment whose uncalibrated counterpart is done. Idempotent. Returns the row count."""
+    from ccalib.stats import improvement_ratio
+
+    with store.session() as s:
+        links = {
+            link.job_key: link
+            for link in s.scalars(
+                select(ExperimentJob).where(ExperimentJob.experiment_id == experiment_id)
+            )
+        }
+        active = [k for k, link in links.items() if not link.skipped]
+        evals = list(s.scalars(select(Evaluation).where(Evaluation.job_key.in_(active))))
+        agents = {a.job_key: a for a in s.scalars(select(Agent).where(Agent.job_key.in_(active)))}
+        uncal = {(e.agent_key, e.shift_value): e for e in evals if e.calibrator_key is None}
+        rows = []
+        for e in evals:
+            base = uncal.get((e.agent_key, e.shift_value))
+            if e.calibrator_key is None or base is None or e.agent_key not in agents:
+                continue
+            agent = agents[e.agent_key]
+            label = links[e.calibrator_key].label if e.calibrator_key in links else None
+            below = min(e.mean_return, base.mean_return) < r_min
+            with np.errstate(divide="ignore", invalid="ignore"):
+                ratio = float(improvement_ratio(e.mean_return, base.mean_return, r_min))
+            rows.append(
+                {
+                    "experiment_id": experiment_id,
+                    "env": agent.env,
+                    "algo": agent.algo,
+                    "seed": agent.seed,
+                    "method": label or "calibrated",
+                    "calibrator_key": e.calibrator_key,
+                    "shift_param": e.shift_param,
+                    "shift_value": e.shift_value,
+                    "mu_calibrated": e.mean_return,
+                    "mu_uncalibrated": base.mean_return,
+                    "r_min": r_min,
+                    "ratio": ratio if np.isfinite(ratio) else None,
+                    "below_r_min": bool(below or not np.isfinite(ratio)),
+                }
+            )
+        upsert(s, Ratio, rows, ["experiment_id", "calibrator_key", "shift_value"])
+        # ratios of calibrators the experiment no longer uses (its spec changed) are dropped
+        keep = {r["calibrator_key"] for r in rows} | {
+            k for k in active if k in links and links[k].label is not None
+        }
+        for old in s.scalars(select(Ratio).where(Ratio.experiment_id == experiment_id)):
+            if old.calibrator_key not in keep:
+                s.delete(old)
+        return len(rows)
+
+
+def _jsonable(obj: Any) -> Any:
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, float) and not np.isfinite(obj):
+        return None
+    return obj

@@ -1,0 +1,290 @@
+"""The driver loop: claim ready jobs from the durable queue, run them on Ray, record results.
+
+The queue lives in SQL, not in Ray: at most one job per worker CPU is in flight, the rest wait
+in the ``jobs`` table, so a driver killed at any moment loses only in-flight work, and a new
+driver (``ccalib resume``, or the same spec run again) picks up where it stopped. Results
+stream back with ``ray.wait`` and are recorded as they arrive.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections import OrderedDict
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import ray
+from sqlalchemy import select
+
+from service.artefacts import ArtefactStore
+from service.models import Agent, Calibrator, Job
+from service.planner import plan
+from service.results import RECORDERS, refresh_ratios
+from service.spec import ExperimentSpec
+from service.store import BLOCKED, DONE, FAILED, PENDING, Store, driver_id
+from workers.remote import remote_functions
+
+log = logging.getLogger("ccalib.scheduler")
+
+# Ray errors that say nothing about the job itself: the job is retried
+TRANSIENT_ERRORS: tuple[type[BaseException], ...] = (
+    ray.exceptions.WorkerCrashedError,
+    ray.exceptions.NodeDiedError,
+    ray.exceptions.ObjectLostError,
+    ray.exceptions.OwnerDiedError,
+    ray.exceptions.RaySystemError,
+    ray.exceptions.LocalRayletDiedError,
+    ray.exceptions.OutOfMemoryError,
+    ray.exceptions.TaskUnschedulableError,
+    ray.exceptions.ActorDiedError,
+)
+KIND_ORDER = {"train": 0, "calibrate": 1, "evaluate": 2}
+
+
+@dataclass
+class RunSummary:
+    experiment_id: int
+    counts: dict[tuple[str, str], int]
+    executed: dict[str, int] = field(default_factory=dict)
+    failed: list[tuple[str, str]] = field(default_factory=list)
+    seconds: float = 0.0
+
+    @property
+    def complete(self) -> bool:
+        return not any(st in (PENDING, "running") for (_, st) in self.counts)
+
+    @property
+    def ok(self) -> bool:
+        return self.complete and not any(st in (FAILED, BLOCKED) for (_, st) in self.counts)
+
+
+def init_ray(address: str | None = None, num_cpus: int | None = None) -> None:
+    """Join ``address`` (a cluster, or ``auto``) or start a private local Ray."""
+    if ray.is_initialized():
+        return
+    if address:
+        ray.init(address=address, log_to_driver=False)
+    else:
+        # "local" never joins a stale cluster left in /tmp/ray by an earlier session
+        ray.init(address="local", num_cpus=num_cpus, include_dashboard=False, log_to_driver=False)
+
+
+def cluster_cpus() -> int:
+    return max(1, int(ray.cluster_resources().get("CPU", 1)))
+
+
+class Driver:
+    """Runs experiments: plan → enqueue → dispatch → record → ratios."""
+
+    def __init__(
+        self,
+        store: Store,
+        artefacts: ArtefactStore,
+        tracker: Any | None = None,
+        max_attempts: int = 3,
+        lease_s: float = 120.0,
+        max_in_flight: int | None = None,
+        on_progress: Callable[[RunSummary, dict[str, int]], None] | None = None,
+    ) -> None:
+        self.store = store
+        self.art = artefacts
+        self.tracker = tracker
+        self.max_attempts = max_attempts
+        self.lease_s = lease_s
+        self.max_in_flight = max_in_flight
+        self.on_progress = on_progress
+        self.owner = driver_id()
+        self._remote: dict[str, Any] | None = None
+        self._objects: OrderedDict[str, Any] = OrderedDict()  # key -> ObjectRef (LRU)
+
+    # ---- inputs through the object store ----
+
+    def _put(self, key: str, make: Callable[[], Any]) -> Any:
+        if key in self._objects:
+            self._objects.move_to_end(key)
+            return self._objects[key]
+        ref = ray.put(make())
+        self._objects[key] = ref
+        while len(self._objects) > 64:
+            self._objects.popitem(last=False)
+        return ref
+
+    def _model_input(self, agent_key: str) -> Any:
+        def make() -> dict[str, Any]:
+            with self.store.session() as s:
+                agent = s.get(Agent, agent_key)
+                assert agent is not None, f"agent {agent_key} missing"
+                return {
+                    "bytes": self.art.read(agent.model_uri),
+                    "env": agent.env,
+                    "algo": agent.algo,
+                    "seed": agent.seed,
+                    "hparams": agent.hyperparameters,
+                }
+
+        return self._put(f"model:{agent_key}", make)
+
+    def _calibrator_input(self, cal_key: str) -> Any:
+        def make() -> dict[str, Any]:
+            with self.store.session() as s:
+                cal = s.get(Calibrator, cal_key)
+                assert cal is not None, f"calibrator {cal_key} missing"
+                return {
+                    "method": cal.method,
+                    "params": cal.params,
+                    "files": self.art.read_dir(cal.artefact_uri),
+                }
+
+        return self._put(f"cal:{cal_key}", make)
+
+    def _submit(self, job: Job) -> Any:
+        assert self._remote is not None
+        fn = self._remote[job.kind]
+        p = job.payload
+        if job.kind == "train":
+            return fn.remote(p)
+        model = self._model_input(p["agent"])
+        if job.kind == "calibrate":
+            return fn.remote(p, model)
+        cal = self._calibrator_input(p["calibrator"]) if p["calibrator"] else None
+        return fn.remote(p, model, cal)
+
+    # ---- the loop ----
+
+    def run(self, spec: ExperimentSpec) -> RunSummary:
+        start = time.monotonic()
+        exp_id = self.store.register_experiment(
+            spec.name, spec.model_dump(mode="json"), spec.spec_hash()
+        )
+        self.store.add_jobs(exp_id, plan(spec))
+        self.store.set_experiment_status(exp_id, "running")
+        released = self.store.release_stale()
+        if released:
+            log.info("released %d jobs left running by a driver that is gone", released)
+        summary = RunSummary(exp_id, {})
+        self._catch_up(spec, exp_id)
+        if self._remote is None:
+            self._remote = remote_functions()
+        in_flight: dict[Any, Job] = {}
+        capacity = self.max_in_flight or cluster_cpus()
+        last_beat = time.monotonic()
+        try:
+            while True:
+                if len(in_flight) < capacity:
+                    for job in self._ready(exp_id, capacity - len(in_flight), in_flight.values()):
+                        if self.store.claim(job.key, self.owner, self.lease_s):
+                            in_flight[self._submit(job)] = job
+                self._progress(summary, exp_id, in_flight)
+                if not in_flight:
+                    break
+                done, _ = ray.wait(
+                    list(in_flight), num_returns=1, timeout=min(5.0, self.lease_s / 4)
+                )
+                for ref in done:
+                    job = in_flight.pop(ref)
+                    self._collect(spec, exp_id, job, ref, summary)
+                if time.monotonic() - last_beat > self.lease_s / 4:
+                    self.store.heartbeat(
+                        [j.key for j in in_flight.values()], self.owner, self.lease_s
+                    )
+                    last_beat = time.monotonic()
+        finally:
+            for ref in in_flight:
+                ray.cancel(ref, force=False)
+        summary.counts = self.store.status_counts(exp_id)
+        summary.seconds = time.monotonic() - start
+        status = "done" if summary.ok else ("failed" if summary.complete else "incomplete")
+        self.store.set_experiment_status(exp_id, status)
+        self._progress(summary, exp_id, {})
+        return summary
+
+    def _ready(self, exp_id: int, limit: int, running: Any) -> list[Job]:
+        """Pending, needed jobs whose parents are all done; parents' kinds first."""
+        taken = {j.key for j in running}
+        links = self.store.links(exp_id)
+        pending = [
+            j
+            for j in self.store.jobs(exp_id)
+            if j.status == PENDING and not links[j.key].skipped and j.key not in taken
+        ]
+        if not pending:
+            return []
+        parents = self.store.parents([j.key for j in pending])
+        all_parents = sorted({p for ps in parents.values() for p in ps})
+        with self.store.session() as s:
+            status = dict(
+                s.execute(select(Job.key, Job.status).where(Job.key.in_(all_parents))).all()
+            )
+        ready = [j for j in pending if all(status.get(p) == DONE for p in parents[j.key])]
+        ready.sort(key=lambda j: (KIND_ORDER[j.kind], j.created_at, j.key))
+        return ready[:limit]
+
+    def _collect(
+        self, spec: ExperimentSpec, exp_id: int, job: Job, ref: Any, summary: RunSummary
+    ) -> None:
+        try:
+            result = ray.get(ref)
+        except TRANSIENT_ERRORS as exc:
+            retry = job.attempts < self.max_attempts
+            log.warning(
+                "job %s %s lost (%s); retry=%s", job.kind, job.key[:12], type(exc).__name__, retry
+            )
+            self.store.mark_failed(job.key, f"{type(exc).__name__}: {exc}", retry=retry)
+            if not retry:
+                self._failed(job, str(exc), summary)
+            return
+        except ray.exceptions.RayTaskError as exc:
+            cause = exc.cause if exc.cause is not None else exc
+            message = f"{type(cause).__name__}: {cause}"
+            self.store.mark_failed(job.key, message, retry=False)
+            self._failed(job, message, summary)
+            return
+        if not RECORDERS[job.kind](self.store, self.art, job, result):
+            return
+        summary.executed[job.kind] = summary.executed.get(job.kind, 0) + 1
+        if job.kind == "train":
+            self._apply_seed_filter(spec, exp_id, [job.key])
+        if job.kind == "evaluate":
+            refresh_ratios(self.store, exp_id, spec.r_min())
+        if self.tracker is not None:
+            self.tracker.log_job(exp_id, spec, job.key)
+
+    def _failed(self, job: Job, message: str, summary: RunSummary) -> None:
+        log.error("job %s %s failed: %s", job.kind, job.key[:12], message)
+        summary.failed.append((job.key, message))
+        self.store.block_dependants(job.key)
+
+    def _apply_seed_filter(self, spec: ExperimentSpec, exp_id: int, train_keys: list[str]) -> None:
+        """Dependants of an agent below the threshold are not needed by this experiment."""
+        threshold = spec.threshold()
+        jobs = self.store.jobs(exp_id)
+        parents = self.store.parents([j.key for j in jobs if j.kind != "train"])
+        with self.store.session() as s:
+            agents = {
+                a.job_key: a for a in s.scalars(select(Agent).where(Agent.job_key.in_(train_keys)))
+            }
+        for key, agent in agents.items():
+            # every calibrate and evaluate job of an agent has its train job as a parent
+            deps = sorted(k for k, ps in parents.items() if key in ps)
+            self.store.set_skipped(exp_id, deps, agent.nominal_return < threshold)
+
+    def _catch_up(self, spec: ExperimentSpec, exp_id: int) -> None:
+        """Apply the seed filter to agents already trained, refresh ratios, and log to MLflow
+        every done job this experiment has not tracked yet (e.g. the driver died in between)."""
+        done = [j for j in self.store.jobs(exp_id) if j.status == DONE]
+        self._apply_seed_filter(spec, exp_id, [j.key for j in done if j.kind == "train"])
+        refresh_ratios(self.store, exp_id, spec.r_min())
+        if self.tracker is not None:
+            for job in sorted(done, key=lambda j: KIND_ORDER[j.kind]):
+                self.tracker.log_job(exp_id, spec, job.key)
+
+    def _progress(self, summary: RunSummary, exp_id: int, in_flight: dict[Any, Job]) -> None:
+        if self.on_progress is None:
+            return
+        summary.counts = self.store.status_counts(exp_id)
+        running: dict[str, int] = {}
+        for job in in_flight.values():
+            running[job.kind] = running.get(job.kind, 0) + 1
+        self.on_progress(summary, running)

@@ -1,0 +1,273 @@
+"""MLflow tracking (DESIGN.md §7), done by the driver only.
+
+One MLflow experiment per ccalib experiment; a parent run per agent (params, training curve,
+nominal return, the SB3 model zip), nested runs per calibrator (params, fit summary, calibrator
+files) and per evaluation (mean return, action change and fallback rate per shift value, the
+per-episode returns table), and a report run. Every run is tagged with its ccalib job key; the
+``tracking_runs`` table maps back. Logging is idempotent: a job already tracked in an
+experiment is skipped, so a resumed driver logs exactly what is missing.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from sqlalchemy import select
+
+from service.models import Agent, Calibrator, Evaluation, ExperimentJob, Job, TrackingRun
+from service.spec import ExperimentSpec
+from service.store import DONE, Store, upsert
+
+MAX_PARAM = 6000  # MLflow's limit on a param value
+
+
+def _flat(prefix: str, obj: Any) -> dict[str, str]:
+    if isinstance(obj, dict):
+        out: dict[str, str] = {}
+        for k, v in obj.items():
+            out.update(_flat(f"{prefix}{k}." if not isinstance(v, dict) else f"{prefix}{k}.", v))
+        return {k.rstrip("."): v for k, v in out.items()}
+    value = json.dumps(obj) if not isinstance(obj, str) else obj
+    return {prefix.rstrip("."): value[:MAX_PARAM]}
+
+
+class Tracker:
+    """Logs finished jobs to an MLflow tracking store (a URI: sqlite:///..., http://...)."""
+
+    def __init__(self, store: Store, tracking_uri: str, artifact_root: Path | None = None) -> None:
+        from mlflow.tracking import MlflowClient
+
+        self.store = store
+        self.uri = tracking_uri
+        self.artifact_root = artifact_root
+        self.client = MlflowClient(tracking_uri=tracking_uri)
+        self._experiments: dict[str, str] = {}
+
+    # ---- helpers ----
+
+    def experiment_id(self, name: str) -> str:
+        if name in self._experiments:
+            return self._experiments[name]
+        exp = self.client.get_experiment_by_name(name)
+        if exp is None:
+            location = None
+            if self.artifact_root is not None:
+                location = (self.artifact_root / name).resolve().as_uri()
+            exp_id = self.client.create_experiment(name, artifact_location=location)
+        else:
+            exp_id = exp.experiment_id
+        self._experiments[name] = exp_id
+        return exp_id
+
+    def _run_of(self, exp_id: int, key: str) -> str | None:
+        with self.store.session() as s:
+            row = s.get(TrackingRun, (exp_id, key))
+            return row.run_id if row else None
+
+    def _new_run(
+        self,
+        exp_id: int,
+        spec: ExperimentSpec,
+        key: str,
+        name: str,
+        kind: str,
+        parent: str | None,
+        params: dict[str, str],
+    ) -> str:
+        from mlflow.entities import Param
+
+        tags = {"ccalib.job_key": key, "ccalib.kind": kind, "ccalib.experiment": spec.name}
+        if parent:
+            tags["mlflow.parentRunId"] = parent
+        run = self.client.create_run(self.experiment_id(spec.name), run_name=name, tags=tags)
+        items = [Param(k, v) for k, v in params.items()]
+        for i in range(0, len(items), 100):
+            self.client.log_batch(run.info.run_id, params=items[i : i + 100])
+        return run.info.run_id
+
+    def _metrics(self, run_id: str, series: dict[str, list[tuple[int, float]]]) -> None:
+        from mlflow.entities import Metric
+
+        now = int(time.time() * 1000)
+        items = [
+            Metric(name, float(v), now, int(step))
+            for name, pts in series.items()
+            for step, v in pts
+            if np.isfinite(v)
+        ]
+        for i in range(0, len(items), 1000):
+            self.client.log_batch(run_id, metrics=items[i : i + 1000])
+
+    def _finish(self, exp_id: int, key: str, run_id: str) -> None:
+        self.client.set_terminated(run_id)
+        with self.store.session() as s:
+            upsert(
+                s,
+                TrackingRun,
+                [{"experiment_id": exp_id, "job_key": key, "run_id": run_id}],
+                ["experiment_id", "job_key"],
+            )
+
+    # ---- per job kind ----
+
+    def log_job(self, exp_id: int, spec: ExperimentSpec, key: str) -> str | None:
+        """Log a done job of experiment ``exp_id`` unless it is tracked already."""
+        if self._run_of(exp_id, key):
+            return None
+        with self.store.session() as s:
+            job = s.get(Job, key)
+            link = s.get(ExperimentJob, (exp_id, key))
+            if job is None or job.status != DONE or link is None:
+                return None
+            kind, payload, label = job.kind, job.payload, link.label
+        if kind == "train":
+            return self._log_train(exp_id, spec, key)
+        parent = (
+            self._run_of(exp_id, payload["calibrator"] or payload["agent"])
+            if kind == ("evaluate")
+            else self._run_of(exp_id, payload["agent"])
+        )
+        if parent is None:  # the parent's run comes first; it is logged on catch-up
+            return None
+        if kind == "calibrate":
+            return self._log_calibrate(exp_id, spec, key, label, parent)
+        return self._log_evaluate(exp_id, spec, key, payload, label, parent)
+
+    def _log_train(self, exp_id: int, spec: ExperimentSpec, key: str) -> str:
+        with self.store.session() as s:
+            agent = s.get(Agent, key)
+            assert agent is not None
+        params = {
+            "env": agent.env,
+            "physics": agent.physics,
+            "algo": agent.algo,
+            "seed": str(agent.seed),
+            **_flat("hp.", agent.hyperparameters),
+        }
+        run = self._new_run(
+            exp_id, spec, key, f"{agent.algo}-seed{agent.seed}", "train", None, params
+        )
+        curve_path = Path(agent.model_uri).with_suffix(".curve.json")
+        series: dict[str, list[tuple[int, float]]] = {}
+        if curve_path.exists():
+            series = {
+                k: [tuple(p) for p in v] for k, v in json.loads(curve_path.read_text()).items()
+            }  # type: ignore[misc]
+        series["nominal_return"] = [(0, agent.nominal_return)]
+        series["train_seconds"] = [(0, agent.train_seconds)]
+        self._metrics(run, series)
+        self.client.set_tag(run, "ccalib.kept", str(agent.nominal_return >= spec.threshold()))
+        self.client.log_artifact(run, agent.model_uri, "model")
+        self._finish(exp_id, key, run)
+        return run
+
+    def _log_calibrate(
+        self, exp_id: int, spec: ExperimentSpec, key: str, label: str | None, parent: str
+    ) -> str:
+        with self.store.session() as s:
+            cal = s.get(Calibrator, key)
+            assert cal is not None
+        params = {
+            "method": cal.method,
+            "label": label or cal.method,
+            "n_transitions": str(cal.n_transitions),
+            **_flat("", cal.params),
+        }
+        run = self._new_run(exp_id, spec, key, label or cal.method, "calibrate", parent, params)
+        numeric = {
+            f"calib/{k}": [(0, float(v))]
+            for k, v in cal.summary.items()
+            if isinstance(v, int | float) and not isinstance(v, bool) and v is not None
+        }
+        self._metrics(run, {**numeric, "fit_seconds": [(0, cal.fit_seconds)]})
+        self.client.log_artifacts(run, cal.artefact_uri, "calibrator")
+        self._finish(exp_id, key, run)
+        return run
+
+    def _log_evaluate(
+        self,
+        exp_id: int,
+        spec: ExperimentSpec,
+        key: str,
+        payload: dict[str, Any],
+        label: str | None,
+        parent: str,
+    ) -> str:
+        with self.store.session() as s:
+            rows = list(
+                s.scalars(
+                    select(Evaluation)
+                    .where(Evaluation.job_key == key)
+                    .order_by(Evaluation.shift_value)
+                )
+            )
+        name = f"eval-{label}" if payload["calibrator"] else "eval-uncalibrated"
+        params = {
+            "shift_param": payload["param"],
+            "episodes": str(payload["episodes"]),
+            "eval_seed": str(payload["seed"]),
+            "shift_values": json.dumps(payload["values"])[:MAX_PARAM],
+        }
+        run = self._new_run(exp_id, spec, key, name, "evaluate", parent, params)
+        self._metrics(
+            run,
+            {
+                "mean_return": [(i, r.mean_return) for i, r in enumerate(rows)],
+                "std_return": [(i, r.std_return) for i, r in enumerate(rows)],
+                "shift_value": [(i, r.shift_value) for i, r in enumerate(rows)],
+                "action_change": [(i, r.action_change) for i, r in enumerate(rows)],
+                "fallback": [(i, r.fallback) for i, r in enumerate(rows)],
+                "mean_return_over_grid": [(0, float(np.mean([r.mean_return for r in rows])))],
+            },
+        )
+        if rows:
+            returns = np.load(rows[0].returns_uri)["returns"]
+            buf = io.StringIO()
+            w = csv.writer(buf)
+            w.writerow([payload["param"]] + [f"episode_{i}" for i in range(returns.shape[1])])
+            for r, ep in zip(rows, returns, strict=True):
+                w.writerow([r.shift_value] + [f"{x:g}" for x in ep])
+            with tempfile.TemporaryDirectory() as d:
+                path = Path(d) / "returns.csv"
+                path.write_text(buf.getvalue())
+                self.client.log_artifact(run, str(path), "evaluation")
+        self._finish(exp_id, key, run)
+        return run
+
+    def log_report(
+        self, exp_id: int, spec: ExperimentSpec, summary: dict[str, Any], folder: Path
+    ) -> str:
+        """A report run per report: the headline metrics and the report folder as artefacts."""
+        from mlflow.entities import Metric
+
+        run = self.client.create_run(
+            self.experiment_id(spec.name),
+            run_name="report",
+            tags={"ccalib.kind": "report", "ccalib.experiment": spec.name},
+        ).info.run_id
+        now = int(time.time() * 1000)
+        metrics = [
+            Metric(f"{m}/{k}", float(v), now, 0)
+            for m, vals in summary.items()
+            for k, v in vals.items()
+            if isinstance(v, int | float) and v is not None and np.isfinite(v)
+        ]
+        if metrics:
+            self.client.log_batch(run, metrics=metrics)
+        self.client.log_artifacts(run, str(folder), "report")
+        self.client.set_terminated(run)
+        with self.store.session() as s:
+            upsert(
+                s,
+                TrackingRun,
+                [{"experiment_id": exp_id, "job_key": "report", "run_id": run}],
+                ["experiment_id", "job_key"],
+            )
+        return run

@@ -1,0 +1,31 @@
+"""The job functions as Ray remote functions, with resource requests per job kind."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import ray
+
+from workers.tasks import run_calibrate, run_evaluate, run_train
+
+# one CPU per job and torch one thread per job: the scheduler keeps one job per core
+RESOURCES: dict[str, dict[str, Any]] = {
+    "train": {"num_cpus": 1},
+    "calibrate": {"num_cpus": 1},
+    "evaluate": {"num_cpus": 1},
+}
+FUNCTIONS = {"train": run_train, "calibrate": run_calibrate, "evaluate": run_evaluate}
+
+
+def remote_functions(max_retries: int = 3) -> dict[str, Any]:
+    """Ray retries a job whose worker process died (a system failure) up to ``max_retries``
+    times; an exception raised by the job itself is deterministic and is not retried."""
+    return {
+        kind: ray.remote(
+            max_retries=max_retries,
+            retry_exceptions=False,
+            runtime_env={"env_vars": {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}},
+            **RESOURCES[kind],
+        )(fn)
+        for kind, fn in FUNCTIONS.items()
+    }

@@ -1,0 +1,158 @@
+"""Pure-compute job functions run by Ray workers (DESIGN.md §2).
+
+Each takes the job's payload (plain JSON) and its inputs (bytes handed over through the Ray
+object store) and returns plain data: bytes, arrays, dicts. Nothing here touches the SQL store
+or MLflow — only the driver persists, so a worker crash can never leave half a row.
+"""
+
+from __future__ import annotations
+
+import io
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+NOMINAL_SEED_OFFSET = 1_000_003  # nominal screening episodes never share seeds with evaluation
+
+
+def _one_thread() -> None:
+    import torch
+
+    torch.set_num_threads(1)
+
+
+def _agent(model: dict[str, Any]) -> Any:
+    from ccalib.agents import TrainedAgent
+
+    return TrainedAgent.from_bytes(
+        model["bytes"], model["env"], model["algo"], seed=model["seed"], hparams=model["hparams"]
+    )
+
+
+# ---- calibrator files: a calibrator saves to npz + json; ship them as {name: bytes} ----
+
+
+def calibrator_class(method: str, params: dict[str, Any]) -> Any:
+    from ccalib.calibration import CCNN, AdaptiveCCDisc, CCDisc
+
+    if method == "cc-disc":
+        return AdaptiveCCDisc if params.get("adaptive") else CCDisc
+    if method == "cc-nn":
+        return CCNN
+    raise ValueError(f"unknown calibration method {method!r}; allowed: 'cc-disc', 'cc-nn'")
+
+
+def build_calibrator(method: str, params: dict[str, Any]) -> Any:
+    cls = calibrator_class(method, params)
+    kwargs = {k: v for k, v in params.items() if k != "adaptive"}
+    if "quantiles" in kwargs:
+        kwargs["quantiles"] = tuple(kwargs["quantiles"])
+    return cls(**kwargs)
+
+
+def calibrator_to_files(calibrator: Any) -> dict[str, bytes]:
+    with tempfile.TemporaryDirectory() as d:
+        calibrator.save(Path(d) / "calibrator")
+        return {p.name: p.read_bytes() for p in sorted(Path(d).iterdir()) if p.is_file()}
+
+
+def calibrator_from_files(method: str, params: dict[str, Any], files: dict[str, bytes]) -> Any:
+    cls = calibrator_class(method, params)
+    with tempfile.TemporaryDirectory() as d:
+        for name, blob in files.items():
+            (Path(d) / Path(name).name).write_bytes(blob)
+        return cls.load(Path(d) / "calibrator")
+
+
+# ---- the three job kinds ----
+
+
+def run_train(payload: dict[str, Any]) -> dict[str, Any]:
+    """Train one agent and screen it on the nominal env (the seed filter's number)."""
+    from ccalib.agents import train
+    from ccalib.envs import SHIFTS, make_env
+    from ccalib.evaluation import evaluate, greedy
+
+    _one_thread()
+    env_id, physics = payload["env"], payload["physics"]
+    agent = train(
+        env_id, payload["algo"], payload["seed"], payload["hparams"], physics=physics,
+        env_factory=make_env,
+    )  # fmt: skip
+    shift = SHIFTS[env_id]
+    nominal = evaluate(
+        greedy(agent.q_fn()),
+        env_id,
+        param=shift.param,
+        values=[shift.nominal],
+        episodes=payload["nominal_episodes"],
+        seed=NOMINAL_SEED_OFFSET + payload["seed"],
+        physics=physics,
+    )
+    return {
+        "model": agent.to_bytes(),
+        "nominal_return": float(nominal.mean()),
+        "curve": {k: [(int(s), float(v)) for s, v in pts] for k, pts in agent.curve.items()},
+        "train_seconds": float(agent.train_seconds),
+    }
+
+
+def run_calibrate(payload: dict[str, Any], model: dict[str, Any]) -> dict[str, Any]:
+    """Observe the agent in the nominal env and fit one calibrator."""
+    from ccalib.calibration import collect_transitions
+
+    _one_thread()
+    agent = _agent(model)
+    q_fn = agent.q_fn()
+    transitions = collect_transitions(
+        q_fn, payload["env"], payload["transitions"], payload["seed"], physics=payload["physics"]
+    )
+    calibrator = build_calibrator(payload["method"], payload["params"])
+    start = time.perf_counter()
+    calibrator.fit(transitions, q_fn, payload["gamma"])
+    fit_seconds = time.perf_counter() - start
+    return {
+        "files": calibrator_to_files(calibrator),
+        "summary": calibrator.summary(),
+        "fit_seconds": fit_seconds,
+        "n_transitions": len(transitions),
+    }
+
+
+def run_evaluate(
+    payload: dict[str, Any], model: dict[str, Any], calibrator: dict[str, Any] | None
+) -> dict[str, Any]:
+    """Evaluate one policy (the agent, calibrated or not) over the shift grid, paired episodes."""
+    from ccalib.evaluation import evaluate_q_policies
+
+    _one_thread()
+    agent = _agent(model)
+    cal = None
+    if calibrator is not None:
+        cal = calibrator_from_files(calibrator["method"], calibrator["params"], calibrator["files"])
+    result = evaluate_q_policies(
+        agent.q_fn(),
+        {"policy": cal},
+        payload["env"],
+        param=payload["param"],
+        values=payload["values"],
+        episodes=payload["episodes"],
+        seed=payload["seed"],
+        physics=payload["physics"],
+        gamma=float(payload.get("gamma", agent.hparams.get("gamma", 0.99))),
+    )["policy"]
+    return {
+        "returns": np.asarray(result.returns, dtype=np.float64),
+        "lengths": np.asarray(result.lengths, dtype=np.int64),
+        "action_change": np.asarray(result.action_change, dtype=np.float64),
+        "fallback": np.asarray(result.fallback, dtype=np.float64),
+    }
+
+
+def returns_to_npz(result: dict[str, Any]) -> bytes:
+    buf = io.BytesIO()
+    np.savez_compressed(buf, **{k: np.asarray(v) for k, v in result.items()})
+    return buf.getvalue()
