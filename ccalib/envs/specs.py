@@ -155,7 +155,7 @@ def validate_shift(env_id: str, param: str, values: float | Iterable[float] | np
     bad = ~spec.contains(v)
     if bad.any():
         raise ValueError(
-            f"{param}={v[bad][0]!r} is outside the valid range of {env_id} {param}: "
+            f"{param}={float(v[bad][0])!r} is outside the valid range of {env_id} {param}: "
             f"{spec.range_text()} (finite values only)"
         )
 
