@@ -203,7 +203,10 @@ def coverage_histogram(
     if k > n_calib:
         raise ValueError(f"n_calib={n_calib} is too small for alpha={alpha}: k={k} > n")
     fig, ax = _new_figure()
-    edges = np.linspace(0.0, 1.0, bins + 1)
+    ref = beta_dist(k, n_calib + 1 - k)
+    # Zoom on where the mass is: from the lowest coverage (or the Beta's 0.1 % tail) to 1.
+    left = max(0.0, min(float(cov.min()), float(ref.ppf(0.001))) - 0.01)
+    edges = np.linspace(left, 1.0, bins + 1)
     total = w.sum()
     if total <= 0:
         raise ValueError("weights sum to zero")
@@ -216,8 +219,7 @@ def coverage_histogram(
         color=[OKABE_ITO[0], OKABE_ITO[1]],
         label=["calibrated cells", "fallback cells"],
     )
-    grid = np.linspace(0.0, 1.0, 400)
-    ref = beta_dist(k, n_calib + 1 - k)
+    grid = np.linspace(left, 1.0, 400)
     ax.plot(grid, ref.pdf(grid), color=OKABE_ITO[7], linewidth=1.6,
             label=f"Beta({k}, {n_calib + 1 - k}) reference")  # fmt: skip
     mean_cov = float(np.sum(w * cov) / total)
