@@ -236,32 +236,34 @@ def markdown(rep: ExperimentReport, figures: list[str]) -> str:
 
 def figures(rep: ExperimentReport, folder: Path) -> list[str]:
     """Robustness curves and ratio-vs-shift curves as PNG + SVG; returns PNG file names."""
+    import matplotlib.pyplot as plt
+
     from ccalib import plots
 
     names: list[str] = []
-    if len(rep.evaluations):
-        for algo, g in rep.evaluations.groupby("algo"):
-            stem = f"robustness-{algo}"
-            plots.robustness_curves(
-                g,
-                param=rep.spec.shift_param(),
-                nominal=_nominal(rep.spec),
-                title=f"{rep.spec.env} {algo}: mean return vs {rep.spec.shift_param()}",
-                save=folder / stem,
-            )
-            names.append(f"{stem}.png")
-    per = rep.summary[rep.summary["scope"] == "shift"]
-    if len(per):
-        for algo, g in per.groupby("algo"):
-            stem = f"ratio-{algo}"
-            plots.ratio_curves(
-                g,
-                param=rep.spec.shift_param(),
-                nominal=_nominal(rep.spec),
-                title=f"{rep.spec.env} {algo}: IQM improvement ratio",
-                save=folder / stem,
-            )
-            names.append(f"{stem}.png")
+    param, nominal = rep.spec.shift_param(), _nominal(rep.spec)
+    for algo, g in rep.evaluations.groupby("algo"):
+        stem = f"robustness-{algo}"
+        fig = plots.robustness_curves(
+            g,
+            param=param,
+            nominal=nominal,
+            title=f"{rep.spec.env} {algo}: mean return vs {param}",
+            path=[folder / f"{stem}.png", folder / f"{stem}.svg"],
+        )
+        plt.close(fig)
+        names.append(f"{stem}.png")
+    for algo, g in rep.summary.groupby("algo"):
+        stem = f"ratio-{algo}"
+        fig = plots.ratio_curves(
+            g,
+            param=param,
+            nominal=nominal,
+            title=f"{rep.spec.env} {algo}: IQM improvement ratio over seeds",
+            path=[folder / f"{stem}.png", folder / f"{stem}.svg"],
+        )
+        plt.close(fig)
+        names.append(f"{stem}.png")
     return names
 
 

@@ -54,17 +54,21 @@ def build_calibrator(method: str, params: dict[str, Any]) -> Any:
 
 
 def calibrator_to_files(calibrator: Any) -> dict[str, bytes]:
+    """A calibrator's saved files (a directory of npz + json) as {file name: bytes}."""
     with tempfile.TemporaryDirectory() as d:
-        calibrator.save(Path(d) / "calibrator")
-        return {p.name: p.read_bytes() for p in sorted(Path(d).iterdir()) if p.is_file()}
+        target = Path(d) / "calibrator"
+        calibrator.save(target)
+        return {p.name: p.read_bytes() for p in sorted(target.iterdir()) if p.is_file()}
 
 
 def calibrator_from_files(method: str, params: dict[str, Any], files: dict[str, bytes]) -> Any:
     cls = calibrator_class(method, params)
     with tempfile.TemporaryDirectory() as d:
+        target = Path(d) / "calibrator"
+        target.mkdir()
         for name, blob in files.items():
-            (Path(d) / Path(name).name).write_bytes(blob)
-        return cls.load(Path(d) / "calibrator")
+            (target / Path(name).name).write_bytes(blob)
+        return cls.load(target)
 
 
 # ---- the three job kinds ----
