@@ -357,4 +357,4 @@ class TreePartition:
         return tree
 
 
-DISCRETISERS: dict[str, type] = {"grid": UniformGrid, "tile": TileCoding, "tree": TreePartition}
+DISCRETISERS: dict[str, Any] = {"grid": UniformGrid, "tile": TileCoding, "tree": TreePartition}

@@ -31,7 +31,7 @@ def save_calibrator(
     out.mkdir(parents=True, exist_ok=True)
     npz = out / ARRAYS_NAME
     with npz.open("wb") as fh:
-        np.savez(fh, **{k: np.asarray(v) for k, v in arrays.items()})
+        np.savez(fh, **{k: np.asarray(v) for k, v in arrays.items()})  # type: ignore[arg-type]
     doc = {
         "format_version": FORMAT_VERSION,
         "class": cls_name,

@@ -23,7 +23,7 @@ class Transitions:
     next_obs: np.ndarray
     terminated: np.ndarray
     truncated: np.ndarray
-    episode_ids: np.ndarray = field(default=None)  # type: ignore[assignment]
+    episode_ids: np.ndarray = field(default=None)  # type: ignore[assignment,arg-type]
 
     def __post_init__(self) -> None:
         obs = np.asarray(self.obs, dtype=np.float32)

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from calibration_synth import clipped_kth, mlp_q, random_transitions
 
-from ccalib.calibration import CCDisc, Calibrator, scores
+from ccalib.calibration import Calibrator, CCDisc, scores
 
 
 def _clustered(n: int, d: int, rng: np.random.Generator) -> np.ndarray:
