@@ -200,7 +200,7 @@ def evaluate_q_policies(
     sims = _start_sims(len(names), env_id, param, grid, episodes, seed, physics)
     n_actions = sims[0].n_actions
     adaptive = [isinstance(c, AdaptiveCalibrator) for c in cals]
-    online = [c.start(n_values) if a else None for c, a in zip(cals, adaptive, strict=True)]
+    online = [c.start(n_values) if isinstance(c, AdaptiveCalibrator) else None for c in cals]
     returns = np.zeros((len(names), n_total))
     lengths = np.zeros((len(names), n_total), dtype=np.int64)
     tallies = [_Tally(n_values) for _ in names]

@@ -424,6 +424,7 @@ class VectorLunarLander(EpisodeSim):
     obs_dim = 8
     n_actions = 4
     default_capacity = 64
+    _vec: SyncVectorEnv | None = None
 
     def begin(
         self, seeds: np.ndarray, params: ParamValues | None = None, capacity: int | None = None
@@ -434,7 +435,7 @@ class VectorLunarLander(EpisodeSim):
         self._q_params = full_params(self.env_id, n, dict(params or {}))
         width = _check_capacity(self.default_capacity if capacity is None else capacity, max(n, 1))
         physics = self.physics
-        if getattr(self, "_vec", None) is None or self._vec.num_envs != width:
+        if self._vec is None or self._vec.num_envs != width:
             self._vec = SyncVectorEnv(
                 [lambda: make_env(self.env_id, physics) for _ in range(width)],
                 autoreset_mode=AutoresetMode.DISABLED,
@@ -444,12 +445,17 @@ class VectorLunarLander(EpisodeSim):
         self._ended = np.zeros(width, dtype=bool)
         self._fill(np.ones(width, dtype=bool))
 
+    def _pool(self) -> SyncVectorEnv:
+        if self._vec is None:
+            raise ValueError("VectorLunarLander: call begin() (or reset()) before stepping")
+        return self._vec
+
     def _fill(self, free: np.ndarray) -> None:
         """Give each free sub-env the next queued episode (or idle work) and reset it."""
         n = self._q_seeds.shape[0]
         seeds: list[int | None] = [None] * self._slot_ids.shape[0]
         for slot in np.flatnonzero(free):
-            sub: gym.Env = self._vec.envs[slot]
+            sub: gym.Env = self._pool().envs[slot]
             if self._next < n:
                 j = self._next
                 self._next += 1
@@ -464,7 +470,7 @@ class VectorLunarLander(EpisodeSim):
             else:
                 self._slot_ids[slot] = -1
                 seeds[slot] = 0
-        obs, _ = self._vec.reset(seed=seeds, options={"reset_mask": free.copy()})
+        obs, _ = self._pool().reset(seed=seeds, options={"reset_mask": free.copy()})
         self._all_obs = np.asarray(obs, dtype=np.float32)
 
     @property
@@ -488,7 +494,7 @@ class VectorLunarLander(EpisodeSim):
         a = self._check_actions(actions, active.shape[0])
         full = np.zeros(self._slot_ids.shape[0], dtype=np.int64)
         full[active] = a
-        obs, rewards, term, trunc, _ = self._vec.step(full)
+        obs, rewards, term, trunc, _ = self._pool().step(full)
         self._all_obs = np.asarray(obs, dtype=np.float32)
         self._ended = np.asarray(term) | np.asarray(trunc)
         return (
@@ -513,7 +519,7 @@ class VectorLunarLander(EpisodeSim):
 
     def close(self) -> None:
         """Close the sub-envs."""
-        if getattr(self, "_vec", None) is not None:
+        if self._vec is not None:
             self._vec.close()
             self._vec = None
 
