@@ -213,7 +213,7 @@ def coverage_histogram(
     # density=True over both stacks: the total area is 1, comparable with the Beta density.
     ax.hist(
         [cov[~fb], cov[fb]],
-        bins=edges,
+        bins=edges.tolist(),
         weights=[w[~fb] / total / np.diff(edges)[0], w[fb] / total / np.diff(edges)[0]],
         stacked=True,
         color=[OKABE_ITO[0], OKABE_ITO[1]],
