@@ -21,6 +21,7 @@ import gymnasium as gym
 import numpy as np
 import torch as th
 from stable_baselines3 import DQN
+from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.logger import KVWriter, Logger
 from stable_baselines3.common.save_util import load_from_zip_file
 
@@ -264,6 +265,7 @@ def train(
     env_factory: EnvFactory | None = None,
     *,
     log_interval: int = 1,
+    callback: BaseCallback | None = None,
 ) -> TrainedAgent:
     """Train ``algo`` on the nominal ``env_id`` for ``hparams["total_timesteps"]`` steps.
 
@@ -271,7 +273,8 @@ def train(
     init, exploration, replay sampling) and the env seeded through SB3's ``VecEnv.seed``.
     ``hparams`` must be a complete dict (``resolve_hparams``); ``env_factory(env_id, physics)``
     builds the env (default: ``ccalib.envs.make_env`` if present, else ``gymnasium.make``).
-    SB3's logger dumps every ``log_interval`` episodes into the returned ``curve``.
+    SB3's logger dumps every ``log_interval`` episodes into the returned ``curve``; an SB3
+    ``callback`` (e.g. progress or timing) is passed to ``learn`` and must not draw randomness.
     """
     _check_env(env_id)
     _check_algo(algo)
@@ -289,7 +292,9 @@ def train(
         model = build_model(env, algo, int(seed), hp)
         model.set_logger(Logger(folder=None, output_formats=[writer]))
         start = time.perf_counter()
-        model.learn(total_timesteps=hp["total_timesteps"], log_interval=log_interval)
+        model.learn(
+            total_timesteps=hp["total_timesteps"], log_interval=log_interval, callback=callback
+        )
         seconds = time.perf_counter() - start
         # Flush what was recorded after the last episode-end dump (e.g. the final train/loss).
         if model.logger.name_to_value:
