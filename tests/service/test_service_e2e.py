@@ -1,0 +1,90 @@
+"""End to end: a tiny experiment through real local Ray, a real SQLite file (and PostgreSQL
+in CI) and a real MLflow store, in a temporary workspace."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from sqlalchemy import select
+from tiny_spec import TINY_SPEC
+
+from service.models import Evaluation, Job
+from service.report import build_report, ratios_frame, write_report
+from service.scheduler import Driver
+from service.spec import parse_spec
+from service.workspace import Workspace
+
+
+def test_tiny_experiment_end_to_end(ray_local: None, tmp_path: Path, db_url: str) -> None:
+    ws = Workspace.resolve(tmp_path / "ws", db=db_url)
+    store = ws.store()
+    tracker = ws.tracker(store)
+    spec = parse_spec(TINY_SPEC)
+
+    first = Driver(store, ws.artefacts(), tracker).run(spec)
+    assert first.ok, first.failed
+    assert first.executed == {"train": 2, "calibrate": 4, "evaluate": 6}
+
+    # per-seed ratios: 2 seeds x 2 methods x 2 shift values, equal to the stored means' ratio
+    ratios = ratios_frame(store, first.experiment_id)
+    assert len(ratios) == 8
+    assert set(ratios["method"]) == {"cc-disc", "cc-nn"}
+    assert set(ratios["seed"]) == {0, 1}
+    np.testing.assert_allclose(ratios["ratio"], ratios["mu_calibrated"] / ratios["mu_uncalibrated"])
+    with store.session() as s:
+        evals = list(s.scalars(select(Evaluation)))
+        jobs = {j.key: j for j in s.scalars(select(Job))}
+    assert len(evals) == 12 and all(j.status == "done" for j in jobs.values())
+    for e in evals:  # the stored mean is the mean of the per-episode returns artefact
+        stored = np.load(e.returns_uri)
+        i = jobs[e.job_key].payload["values"].index(e.shift_value)
+        assert stored["returns"].shape == (2, 5)
+        assert e.mean_return == pytest.approx(stored["returns"][i].mean())
+        assert 0.0 <= e.action_change <= 1.0 and 0.0 <= e.fallback <= 1.0
+        if e.calibrator_key is None:
+            assert e.action_change == 0.0
+
+    # MLflow: a parent run per agent, nested calibrator and evaluation runs, tagged with keys
+    from mlflow.tracking import MlflowClient
+
+    client = MlflowClient(ws.mlflow_uri)
+    exp = client.get_experiment_by_name("tiny")
+    runs = client.search_runs([exp.experiment_id], max_results=100)
+    by_kind: dict[str, list] = {}
+    for r in runs:
+        by_kind.setdefault(r.data.tags["ccalib.kind"], []).append(r)
+    assert {k: len(v) for k, v in by_kind.items()} == {"train": 2, "calibrate": 4, "evaluate": 6}
+    agent_runs = {r.info.run_id for r in by_kind["train"]}
+    cal_runs = {r.info.run_id for r in by_kind["calibrate"]}
+    assert all(r.data.tags["mlflow.parentRunId"] in agent_runs for r in by_kind["calibrate"])
+    assert all(
+        r.data.tags["mlflow.parentRunId"] in agent_runs | cal_runs for r in by_kind["evaluate"]
+    )
+    for r in runs:
+        assert jobs[r.data.tags["ccalib.job_key"]].kind == r.data.tags["ccalib.kind"]
+    agent_run = by_kind["train"][0]
+    assert "nominal_return" in agent_run.data.metrics
+    assert agent_run.data.params["hp.learning_rate"] == "0.0003"
+    assert [a.path for a in client.list_artifacts(agent_run.info.run_id)] == ["model"]
+    history = client.get_metric_history(by_kind["evaluate"][0].info.run_id, "mean_return")
+    assert sorted(m.step for m in history) == [0, 1]
+
+    # running the same spec again reuses every finished job and gives the same numbers
+    second = Driver(store, ws.artefacts(), tracker).run(spec)
+    assert second.ok and second.executed == {}
+    again = ratios_frame(store, second.experiment_id)
+    assert again.equals(ratios)
+    assert len(client.search_runs([exp.experiment_id], max_results=100)) == len(runs)
+
+    # the report: headline per method, files, a report run in MLflow
+    rep = build_report(store, "tiny")
+    headline = rep.headline()
+    assert set(headline) == {"dqn/cc-disc", "dqn/cc-nn"}
+    folder = write_report(store, rep, ws.reports, tracker)
+    for name in ("report.md", "ratios.csv", "summary.csv", "robustness-dqn.png", "ratio-dqn.svg"):
+        assert (folder / name).stat().st_size > 0
+    assert "cc-disc" in (folder / "report.md").read_text()
+    reports = client.search_runs([exp.experiment_id], "tags.`ccalib.kind` = 'report'")
+    assert len(reports) == 1

@@ -1,0 +1,156 @@
+"""The results database and job queue on real SQLite files and a real PostgreSQL server."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from sqlalchemy import inspect, select, text
+
+from service.models import Agent, Job
+from service.planner import PlannedJob, job_key
+from service.query import ReadOnlyError, run_query
+from service.store import BLOCKED, DONE, PENDING, RUNNING, Store, current_revision, make_engine
+
+TABLES = {"experiments", "jobs", "job_dependencies", "experiment_jobs", "agents", "calibrators",
+          "evaluations", "ratios", "reports", "tracking_runs", "alembic_version"}  # fmt: skip
+
+
+def _dag() -> list[PlannedJob]:
+    train = PlannedJob(job_key("train", {"seed": 0}), "train", {"seed": 0})
+    cal = PlannedJob(job_key("calibrate", {"a": train.key}), "calibrate", {"a": train.key},
+                     (train.key,), label="cc-disc")  # fmt: skip
+    ev = PlannedJob(job_key("evaluate", {"c": cal.key}), "evaluate", {"c": cal.key},
+                    (train.key, cal.key), label="cc-disc")  # fmt: skip
+    return [train, cal, ev]
+
+
+def test_first_use_creates_the_schema(db_url: str) -> None:
+    store = Store(db_url)
+    assert set(inspect(store.engine).get_table_names()) >= TABLES
+    assert current_revision(store.engine) == "0001"
+    Store(db_url)  # applying the migrations again is a no-op
+    if db_url.startswith("sqlite"):
+        with store.engine.connect() as conn:
+            assert conn.execute(text("PRAGMA journal_mode")).scalar() == "wal"
+            assert conn.execute(text("PRAGMA foreign_keys")).scalar() == 1
+
+
+def test_enqueue_is_idempotent_and_keeps_state(db_url: str) -> None:
+    store = Store(db_url)
+    exp = store.register_experiment("e", {"x": 1}, "h")
+    jobs = _dag()
+    store.add_jobs(exp, jobs)
+    assert store.claim(jobs[0].key, "me:1", 60)
+    with store.session() as s:
+        s.get(Job, jobs[0].key).status = DONE
+    store.add_jobs(exp, jobs)  # re-planning must not reset a finished job
+    states = {j.key: j.status for j in store.jobs(exp)}
+    assert states == {jobs[0].key: DONE, jobs[1].key: PENDING, jobs[2].key: PENDING}
+    assert store.register_experiment("e", {"x": 2}, "h2") == exp
+    assert set(store.parents([jobs[2].key])[jobs[2].key]) == {jobs[0].key, jobs[1].key}
+    store.add_jobs(exp, jobs[:1])  # the experiment's job set follows its plan
+    assert [j.key for j in store.jobs(exp)] == [jobs[0].key]
+
+
+def test_claim_is_exclusive_and_stale_leases_are_released(db_url: str) -> None:
+    store = Store(db_url)
+    exp = store.register_experiment("e", {}, "h")
+    jobs = _dag()
+    store.add_jobs(exp, jobs)
+    assert store.claim(jobs[0].key, "host:1", 60)
+    assert not store.claim(jobs[0].key, "host:2", 60)
+    with store.session() as s:
+        s.get(Job, jobs[0].key).lease_owner = "another-host:1"
+    assert store.release_stale() == 0  # another host's live lease is left alone
+    # a driver on this host that no longer exists: its job goes back to pending at once
+    import socket
+
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
+                          capture_output=True, text=True).stdout.strip()  # fmt: skip
+    assert store.claim(jobs[1].key, f"{socket.gethostname()}:{dead}", 3600)
+    with store.session() as s:
+        s.get(Job, jobs[0].key).lease_owner = f"{socket.gethostname()}:{os.getpid()}"
+    assert store.release_stale() == 1
+    states = {j.key: (j.status, j.attempts) for j in store.jobs(exp)}
+    assert states[jobs[1].key] == (PENDING, 1)
+    assert states[jobs[0].key] == (RUNNING, 1)  # our own live lease stays
+
+
+def test_failure_blocks_dependants_and_retry_unblocks(db_url: str) -> None:
+    store = Store(db_url)
+    exp = store.register_experiment("e", {}, "h")
+    jobs = _dag()
+    store.add_jobs(exp, jobs)
+    store.claim(jobs[0].key, "h:1", 60)
+    store.mark_failed(jobs[0].key, "ValueError: corrupt model", retry=False)
+    assert sorted(store.block_dependants(jobs[0].key)) == sorted([jobs[1].key, jobs[2].key])
+    counts = store.status_counts(exp)
+    assert counts == {("train", "failed"): 1, ("calibrate", BLOCKED): 1, ("evaluate", BLOCKED): 1}
+    store.unblock(exp)
+    assert {j.status for j in store.jobs(exp)} == {PENDING}
+
+
+def test_upserts_are_idempotent(db_url: str) -> None:
+    from service.store import upsert
+
+    store = Store(db_url)
+    store.add_jobs(store.register_experiment("e", {}, "h"), _dag()[:1])
+    key = _dag()[0].key
+    row = {"job_key": key, "env": "CartPole-v1", "physics": "consistent", "algo": "dqn",
+           "seed": 0, "hyperparameters": {"gamma": 0.99}, "nominal_return": 10.0,
+           "nominal_episodes": 5, "train_seconds": 1.0, "model_uri": "m.zip"}  # fmt: skip
+    for value in (10.0, 12.0, 12.0):
+        with store.session() as s:
+            upsert(s, Agent, [{**row, "nominal_return": value}], ["job_key"])
+    with store.session() as s:
+        agents = list(s.scalars(select(Agent)))
+    assert len(agents) == 1 and agents[0].nominal_return == 12.0
+
+
+def test_query_is_read_only(db_url: str) -> None:
+    store = Store(db_url)
+    store.register_experiment("e", {}, "h")
+    df = run_query(db_url, "SELECT name, status FROM experiments")
+    assert df.to_dict("records") == [{"name": "e", "status": "pending"}]
+    for sql in ("DELETE FROM experiments", "UPDATE experiments SET name = 'x'",
+                "DROP TABLE experiments", "CREATE TABLE t (x int)"):  # fmt: skip
+        with pytest.raises(ReadOnlyError):
+            run_query(db_url, sql)
+    assert run_query(db_url, "SELECT count(*) AS n FROM experiments")["n"].tolist() == [1]
+    with pytest.raises(ReadOnlyError, match="query refused"):
+        run_query(db_url, "SELEKT 1")
+
+
+def test_query_runs_while_a_writer_holds_a_transaction(db_url: str) -> None:
+    store = Store(db_url)
+    store.register_experiment("e", {}, "h")
+    with store.engine.connect() as writer:
+        tx = writer.begin()
+        writer.execute(text("UPDATE experiments SET status = 'running'"))
+        # a reader sees the last committed state and is not blocked by the writer
+        assert run_query(db_url, "SELECT status FROM experiments")["status"].tolist() == ["pending"]
+        tx.commit()
+    assert run_query(db_url, "SELECT status FROM experiments")["status"].tolist() == ["running"]
+
+
+def test_cli_query_refuses_writes_with_exit_2(tmp_path: Path) -> None:
+    db = f"sqlite:///{tmp_path / 'results.db'}"
+    Store(db).register_experiment("e", {}, "h")
+    base = [sys.executable, "-m", "service.cli", "query", "--db", db]
+    ok = subprocess.run([*base, "SELECT name FROM experiments", "--format", "csv"],
+                        capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert ok.returncode == 0 and ok.stdout.split() == ["name", "e"]
+    bad = subprocess.run([*base, "DELETE FROM experiments"], capture_output=True, text=True,
+                         timeout=120)  # fmt: skip
+    assert bad.returncode == 2 and "refused" in bad.stderr
+    assert run_query(db, "SELECT count(*) AS n FROM experiments")["n"].tolist() == [1]
+
+
+def test_readonly_engine_needs_an_existing_database(tmp_path: Path) -> None:
+    with pytest.raises(FileNotFoundError):
+        make_engine(f"sqlite:///{tmp_path / 'none.db'}", readonly=True)
+    assert not (tmp_path / "none.db").exists()
