@@ -31,7 +31,6 @@ from ccalib.calibration.discretise import (
     TileCoding,
     TreePartition,
     UniformGrid,
-    check_obs,
 )
 from ccalib.calibration.io import load_calibrator, save_calibrator
 from ccalib.calibration.scores import (
@@ -213,6 +212,7 @@ class CCDisc:
         cal = self.cell_calibrated_
         self._lookup_keys = np.append(self.cell_keys_[cal], _SENTINEL)
         self._lookup_values = np.append(self.cell_offset_[cal], self.fallback_)
+        self._action_range = np.arange(self.n_actions, dtype=np.int64)
 
     # ------------------------------------------------------------------ inference
     def _check_fitted(self) -> None:
@@ -222,7 +222,7 @@ class CCDisc:
     def state_codes(self, obs: np.ndarray) -> np.ndarray:
         """(B, obs_dim) -> (B, n_tilings) int64 state codes of the fitted discretiser."""
         self._check_fitted()
-        return self._disc.state_codes(check_obs(obs, self.obs_dim))
+        return self._disc.state_codes(obs)
 
     def cell_keys(self, obs: np.ndarray, actions: np.ndarray) -> np.ndarray:
         """(B, obs_dim), (B,) -> (B, n_tilings) int64 cell keys (code * n_actions + action)."""
@@ -241,14 +241,18 @@ class CCDisc:
         With tile coding the per-tiling offsets are aggregated ("max" or "mean") and the mask
         is True when any tiling's cell fell back.
         """
-        codes = self.state_codes(obs)  # (B, T)
-        keys = codes[:, :, None] * self.n_actions + np.arange(self.n_actions)  # (B, T, A)
+        self._check_fitted()
+        codes = self._disc.state_codes(obs)  # (B, T); validates the shape of obs
+        if codes.shape[1] == 1:  # one tiling: stay 2-D, this is the hot path
+            keys = codes * self.n_actions + self._action_range  # (B, A)
+            pos = np.searchsorted(self._lookup_keys, keys)
+            hit = self._lookup_keys[pos] == keys
+            return np.where(hit, self._lookup_values[pos], self.fallback_), ~hit
+        keys = codes[:, :, None] * self.n_actions + self._action_range  # (B, T, A)
         pos = np.searchsorted(self._lookup_keys, keys)
         hit = self._lookup_keys[pos] == keys
-        values = self._lookup_values[pos]  # misses land on a wrong key; replaced below
-        values = np.where(hit, values, self.fallback_)
-        if values.shape[1] == 1:
-            return values[:, 0, :], ~hit[:, 0, :]
+        # a miss lands on a neighbouring key's value (or the sentinel's): replaced here
+        values = np.where(hit, self._lookup_values[pos], self.fallback_)
         agg = values.max(axis=1) if self.tile_aggregate == "max" else values.mean(axis=1)
         return agg, ~hit.all(axis=1)
 

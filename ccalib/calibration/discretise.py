@@ -86,15 +86,24 @@ class UniformGrid:
         self.lo, self.hi = np.asarray(lo, np.float64), np.asarray(hi, np.float64)
         self.obs_dim = int(self.lo.size)
         self._degenerate = self.hi <= self.lo
+        self._any_degenerate = bool(self._degenerate.any())
         self._width = np.where(self._degenerate, 1.0, self.hi - self.lo)
         self._base = self.bins
         self._place = _radix(self._base, self.obs_dim)
         self.n_codes = self._base**self.obs_dim
+        # float place values: the dot product is then BLAS and exact (codes < 2**53 checked)
+        self._place_f = self._place.astype(np.float64) if self.n_codes < 2**53 else None
+
+    def _encode(self, b: np.ndarray) -> np.ndarray:
+        """(B, d) float or int bin indices -> (B,) int64 mixed-radix codes."""
+        if self._place_f is not None:
+            return (b @ self._place_f).astype(np.int64)
+        return b.astype(np.int64) @ self._place
 
     def _scaled(self, x: np.ndarray) -> np.ndarray:
         """(B, d) positions (x - lo) / (hi - lo) * bins, degenerate dims mapped to 0 / +big."""
         z = (x - self.lo) / self._width * self.bins
-        if self._degenerate.any():
+        if self._any_degenerate:
             z = np.where(self._degenerate, np.where(x > self.lo, float(self.bins), 0.0), z)
         return z
 
@@ -107,7 +116,11 @@ class UniformGrid:
 
     def state_codes(self, obs: np.ndarray) -> np.ndarray:
         """(B, obs_dim) -> (B, 1) int64 mixed-radix cell codes."""
-        return (self.bin_indices(obs) @ self._place)[:, None]
+        if self.lo is None:
+            raise RuntimeError("UniformGrid is not fitted: call fit(obs) first")
+        z = self._scaled(check_obs(obs, self.obs_dim))
+        np.clip(np.floor(z, out=z), 0, self.bins - 1, out=z)
+        return self._encode(z)[:, None]
 
     def get_state(self) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
         assert self.lo is not None and self.hi is not None
@@ -152,6 +165,7 @@ class TileCoding(UniformGrid):
         self._base = self.bins + 1
         self._place = _radix(self._base, self.obs_dim)
         self.n_codes = self._base**self.obs_dim
+        self._place_f = self._place.astype(np.float64) if self.n_codes < 2**53 else None
         if self.n_codes * self.n_tilings > _INT64_MAX:
             raise ValueError("tile coding cells do not fit in int64 keys; use fewer bins")
 
@@ -163,8 +177,8 @@ class TileCoding(UniformGrid):
         out = np.empty((z.shape[0], self.n_tilings), dtype=np.int64)
         for j in range(self.n_tilings):
             top = self.bins - 1 + (j > 0)
-            b = np.clip(np.floor(z + j / self.n_tilings), 0, top).astype(np.int64)
-            out[:, j] = b @ self._place + j * self.n_codes
+            b = np.clip(np.floor(z + j / self.n_tilings), 0, top)
+            out[:, j] = self._encode(b) + j * self.n_codes
         return out
 
     def get_state(self) -> tuple[dict[str, Any], dict[str, np.ndarray]]:

@@ -70,7 +70,9 @@ class ScipyCKDTree:
         self.tree = cKDTree(np.asarray(points, dtype=np.float64))
 
     def query(self, q: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
-        dist, idx = self.tree.query(q, k=[*range(1, k + 1)], workers=1)
+        dist, idx = self.tree.query(q, k=k, workers=1)
+        if k == 1:  # scipy drops the neighbour axis for k = 1
+            dist, idx = dist[:, None], idx[:, None]
         return dist, idx.astype(np.int64)
 
 

@@ -1,0 +1,243 @@
+"""Batched action-selection cost of CC-DISC and CC-NN, kNN index comparison, CC-DISC memory.
+
+Run: ``.venv/bin/python -m benchmarks.bench_calibration [--quick]``. Writes Markdown to stdout
+and to ``benchmarks/results/calibration.md``.
+
+Setup per env (obs dim / actions as the real envs): 10,000 calibration transitions from a
+uniformly random policy in the gymnasium env (realistic state geometry, no trained agent
+needed), a [256, 256] torch MLP Q-network (random weights, one thread) and the thesis
+calibrators (CC-DISC alpha 0.01, 6 bins, 50/500; CC-NN alpha 0.1, k 50, 0.9). Baselines in the
+same run: the plain DQN forward + argmax, and a naive per-state, per-action dict lookup for
+CC-DISC (the shape of the thesis code's inference loop). Times are medians over interleaved
+repetitions.
+"""
+
+from __future__ import annotations
+
+import argparse
+import platform
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import torch
+from threadpoolctl import threadpool_limits
+
+from ccalib.calibration import CCNN, CCDisc, Transitions
+from ccalib.calibration.knn import INDEXES
+
+ENVS = {  # env id -> (obs_dim, n_actions), checked against the env below
+    "CartPole-v1": (4, 2),
+    "MountainCar-v0": (2, 3),
+    "Acrobot-v1": (6, 3),
+    "LunarLander-v3": (8, 4),
+}
+RESULTS = Path(__file__).parent / "results" / "calibration.md"
+
+
+def random_policy_transitions(env_id: str, n: int, seed: int) -> Transitions:
+    """n transitions of a uniformly random policy (time order, episodes reset on done)."""
+    env = gym.make(env_id)
+    rng = np.random.default_rng(seed)
+    obs, _ = env.reset(seed=seed)
+    cols: dict[str, list] = {k: [] for k in ("obs", "a", "r", "next", "term", "trunc")}
+    for _ in range(n):
+        a = int(rng.integers(env.action_space.n))
+        nxt, r, term, trunc, _ = env.step(a)
+        for key, val in zip(cols, (obs, a, r, nxt, term, trunc), strict=True):
+            cols[key].append(val)
+        obs = env.reset(seed=int(rng.integers(2**31)))[0] if term or trunc else nxt
+    env.close()
+    return Transitions(
+        obs=np.array(cols["obs"]),
+        actions=np.array(cols["a"]),
+        rewards=np.array(cols["r"]),
+        next_obs=np.array(cols["next"]),
+        terminated=np.array(cols["term"]),
+        truncated=np.array(cols["trunc"]),
+    )
+
+
+def make_q(obs_dim: int, n_actions: int, seed: int) -> Callable[[np.ndarray], np.ndarray]:
+    """SB3-like DQN Q-network [256, 256] with ReLU; numpy in, numpy out, no grad."""
+    torch.manual_seed(seed)
+    net = torch.nn.Sequential(
+        torch.nn.Linear(obs_dim, 256),
+        torch.nn.ReLU(),
+        torch.nn.Linear(256, 256),
+        torch.nn.ReLU(),
+        torch.nn.Linear(256, n_actions),
+    ).eval()
+
+    def q_fn(obs: np.ndarray) -> np.ndarray:
+        with torch.no_grad():
+            return net(torch.as_tensor(obs, dtype=torch.float32)).numpy()
+
+    return q_fn
+
+
+def naive_ccdisc_select(cal: CCDisc, q_fn, obs: np.ndarray) -> np.ndarray:
+    """Baseline: per state, per action Python lookup in a dict of offsets (thesis-code shape)."""
+    table = naive_ccdisc_select.tables.setdefault(
+        id(cal), dict(zip(cal.cell_keys_.tolist(), cal.cell_offset_.tolist(), strict=True))
+    )
+    q = q_fn(obs)
+    grid = cal._disc  # noqa: SLF001 - the baseline needs the fitted grid
+    out = np.empty(obs.shape[0], dtype=np.int64)
+    for i in range(obs.shape[0]):
+        code = int(grid.state_codes(obs[i : i + 1])[0, 0])
+        vals = [
+            q[i, a] - table.get(code * cal.n_actions + a, cal.fallback_) for a in range(q.shape[1])
+        ]
+        out[i] = int(np.argmax(vals))
+    return out
+
+
+naive_ccdisc_select.tables = {}  # type: ignore[attr-defined]
+
+
+def interleaved_medians(fns: dict[str, Callable[[], object]], reps: int) -> dict[str, float]:
+    """Median seconds per call of each fn, calls interleaved round-robin to share drift."""
+    times: dict[str, list[float]] = {k: [] for k in fns}
+    for f in fns.values():
+        f()  # warm-up
+    for _ in range(reps):
+        for name, f in fns.items():
+            t0 = time.perf_counter()
+            f()
+            times[name].append(time.perf_counter() - t0)
+    return {k: float(np.median(v)) for k, v in times.items()}
+
+
+def selection_table(data, batches: tuple[int, ...], reps: int) -> list[str]:
+    rows = [
+        "| env | batch | DQN µs | +CC-DISC µs | overhead | CC-DISC offsets alone µs | "
+        "naive CC-DISC µs | +CC-NN µs | overhead | CC-NN offsets alone µs |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for env_id, (t, q_fn, disc, nn) in data.items():
+        rng = np.random.default_rng(1)
+        for b in batches:
+            obs = t.obs[rng.integers(0, len(t), b)] + 0.01 * rng.standard_normal(
+                (b, t.obs_dim)
+            ).astype(np.float32)
+            fns = {
+                "dqn": lambda o=obs, q=q_fn: np.argmax(q(o), axis=1),
+                "disc": lambda o=obs, q=q_fn, c=disc: np.argmax(q(o) - c.offsets(o), axis=1),
+                "disc_only": lambda o=obs, c=disc: c.offsets(o),
+                "nn": lambda o=obs, q=q_fn, c=nn: np.argmax(q(o) - c.offsets(o), axis=1),
+                "nn_only": lambda o=obs, c=nn: c.offsets(o),
+            }
+            if b <= 250:
+                fns["naive"] = lambda o=obs, q=q_fn, c=disc: naive_ccdisc_select(c, q, o)
+            m = interleaved_medians(fns, reps if b > 1 else 5 * reps)
+            naive = f"{m['naive'] * 1e6:.0f}" if "naive" in m else "—"
+            rows.append(
+                f"| {env_id} | {b} | {m['dqn'] * 1e6:.0f} | {m['disc'] * 1e6:.0f} | "
+                f"{100 * (m['disc'] / m['dqn'] - 1):+.0f} % | {m['disc_only'] * 1e6:.0f} | "
+                f"{naive} | {m['nn'] * 1e6:.0f} | {100 * (m['nn'] / m['dqn'] - 1):+.0f} % | "
+                f"{m['nn_only'] * 1e6:.0f} |"
+            )
+    return rows
+
+
+def index_table(data, reps: int) -> list[str]:
+    rows = [
+        "| env | index | fit ms | offsets µs, batch 250 | offsets µs, batch 1 | "
+        "agreement with exact |",
+        "|---|---|---|---|---|---|",
+    ]
+    for env_id, (t, q_fn, _, exact) in data.items():
+        rng = np.random.default_rng(2)
+        obs250 = t.obs[rng.integers(0, len(t), 250)] + 0.01
+        obs1 = obs250[:1]
+        ref = exact.offsets(obs250)
+        for index in INDEXES:
+            t0 = time.perf_counter()
+            nn = CCNN(alpha=0.1, k=50, max_distance_quantile=0.9, index=index).fit(t, q_fn, 0.99)
+            fit_ms = (time.perf_counter() - t0) * 1e3
+            m = interleaved_medians(
+                {
+                    "b": lambda n=nn, o=obs250: n.offsets(o),
+                    "one": lambda n=nn, o=obs1: n.offsets(o),
+                },
+                reps,
+            )
+            agree = float((nn.offsets(obs250) == ref).mean())
+            rows.append(
+                f"| {env_id} | {index} | {fit_ms:.0f} | {m['b'] * 1e6:.0f} | "
+                f"{m['one'] * 1e6:.0f} | {100 * agree:.1f} % |"
+            )
+    return rows
+
+
+def memory_table(data) -> list[str]:
+    rows = [
+        "| env | bins | visited cells | calibrated | CC-DISC bytes | dense cells | dense float64 bytes |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for env_id, (t, _, disc, _) in data.items():
+        s = disc.summary()
+        dense = disc.bins**t.obs_dim * disc.n_actions
+        rows.append(
+            f"| {env_id} | {disc.bins} | {s['n_cells_visited']} | {s['n_calibrated']} | "
+            f"{s['memory_bytes']:,} | {dense:,} | {8 * dense:,} |"
+        )
+    return rows
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="short run (< 2 min)")
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    with threadpool_limits(limits=1):  # numpy's BLAS on one thread too, like torch
+        run(args.quick)
+
+
+def run(quick: bool) -> None:
+    """Build the data and calibrators, time everything, write the Markdown report."""
+    reps = 15 if quick else 60
+    n = 10_000
+    data = {}
+    for env_id, (d, a) in ENVS.items():
+        t = random_policy_transitions(env_id, n, seed=0)
+        assert t.obs_dim == d, (env_id, t.obs_dim)
+        q_fn = make_q(d, a, seed=0)
+        disc = CCDisc(alpha=0.01, bins=6, min_calib=50, max_calib=500).fit(t, q_fn, 0.99)
+        nn = CCNN(alpha=0.1, k=50, max_distance_quantile=0.9, index="brute").fit(t, q_fn, 0.99)
+        data[env_id] = (t, q_fn, disc, nn)
+    lines = [
+        "# Calibration benchmark",
+        "",
+        f"`python -m benchmarks.bench_calibration{' --quick' if quick else ''}` — "
+        f"{platform.processor() or platform.machine()}, torch {torch.__version__} (1 thread), "
+        f"numpy {np.__version__}; {n:,} random-policy calibration transitions per env; "
+        f"medians of {reps} interleaved repetitions (batch 1: {5 * reps}).",
+        "",
+        "## Batched action selection (argmax of Q - delta)",
+        "",
+        "DQN = [256, 256] MLP forward + argmax. CC-DISC: alpha 0.01, 6 bins, min/max 50/500. "
+        "CC-NN: alpha 0.1, k 50, cut-off quantile 0.9, default index "
+        f"`{CCNN().index}` -> see the index table. Naive CC-DISC: per-state dict lookups.",
+        "",
+    ]
+    data_default = {
+        k: (t, q, disc, CCNN(alpha=0.1, k=50, max_distance_quantile=0.9).fit(t, q, 0.99))
+        for k, (t, q, disc, _) in data.items()
+    }
+    lines += selection_table(data_default, (1, 250, 1000) if not quick else (1, 250), reps)
+    lines += ["", "## CC-NN index comparison (k = 50, all four actions)", ""]
+    lines += index_table(data, max(5, reps // 3))
+    lines += ["", "## CC-DISC memory (grows with visited cells, not bins^dims)", ""]
+    lines += memory_table(data)
+    text = "\n".join(lines) + "\n"
+    print(text)
+    RESULTS.parent.mkdir(parents=True, exist_ok=True)
+    RESULTS.write_text(text)
+
+
+if __name__ == "__main__":
+    main()
