@@ -7,6 +7,8 @@ import math
 import numpy as np
 import pytest
 from calibration_synth import exact_k
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy import stats
 
 from ccalib.calibration import conformal_quantile
@@ -112,3 +114,20 @@ def test_bad_inputs() -> None:
         conformal_quantile(np.array([1.0, np.nan]), 0.1)
     with pytest.raises(ValueError, match="quantile"):
         conformal_quantile(np.ones(3), 0.1, quantile="linear")
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    s=st.lists(st.floats(-1e6, 1e6), min_size=1, max_size=300),
+    alpha=st.floats(0.001, 0.999),
+)
+def test_property_rank_definition(s: list[float], alpha: float) -> None:
+    """q is the smallest score with at least k scores <= q (the k-th order statistic)."""
+    arr = np.asarray(s)
+    q = conformal_quantile(arr, alpha)
+    k = math.ceil((arr.size + 1) * (1 - alpha) - 1e-9 * (arr.size + 1))
+    if k > arr.size:
+        assert math.isinf(q)
+    else:
+        assert q in arr and (arr <= q).sum() >= k and (arr < q).sum() < k
+    assert conformal_quantile(arr, alpha, quantile="reference") >= min(q, arr.max())
