@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 import torch as th
 from stable_baselines3 import DQN
+from stable_baselines3.common.callbacks import BaseCallback
 
 from ccalib.agents import (
     ALGOS,
@@ -223,3 +224,37 @@ def test_wrong_env_and_wrong_algo_fail_clearly() -> None:
         TrainedAgent.from_bytes(ddqn_blob, "CartPole-v1", "dqn")
     with pytest.raises(ValueError, match="allowed: bytes"):
         TrainedAgent.from_bytes("text", "CartPole-v1", "dqn")  # type: ignore[arg-type]
+
+
+def test_default_env_factory_equals_plain_gymnasium_env() -> None:
+    """The default (ccalib.envs.make_env when present) trains exactly as gymnasium.make:
+    at nominal parameters both physics modes are the unshifted dynamics."""
+    hp = tiny("CartPole-v1", "ddqn", steps=300)
+    default = train("CartPole-v1", "ddqn", 2, hp)
+    plain = train("CartPole-v1", "ddqn", 2, hp, env_factory=lambda env_id, _: gym.make(env_id))
+    for key, value in _state(default.model).items():
+        assert th.equal(value, _state(plain.model)[key]), key
+
+
+def test_callback_is_passed_to_learn() -> None:
+    class CountSteps(BaseCallback):
+        def __init__(self) -> None:
+            super().__init__()
+            self.calls = 0
+
+        def _on_step(self) -> bool:
+            self.calls += 1
+            return True
+
+    counter = CountSteps()
+    agent = train("MountainCar-v0", "cql", 0, tiny("MountainCar-v0", "cql", 64), callback=counter)
+    assert counter.calls == agent.model.num_timesteps == 64
+
+
+def test_time_limit_truncation_bootstraps_in_training_targets() -> None:
+    """DESIGN.md §5: a time-limit truncation is not terminal in the TD target. MountainCar's
+    first episode under exploration always hits the 200-step limit at buffer index 199."""
+    buffer = trained("MountainCar-v0", "dqn").model.replay_buffer
+    assert buffer.dones[199, 0] == 1 and buffer.timeouts[199, 0] == 1
+    samples = buffer._get_samples(np.array([198, 199]))
+    np.testing.assert_array_equal(samples.dones.numpy()[:, 0], [0.0, 0.0])
