@@ -152,7 +152,7 @@ class _NumpySim(EpisodeSim):
         }
         self._ids = np.concatenate([self._ids, idx])
         self._elapsed = np.concatenate([self._elapsed, np.zeros(k, dtype=np.int64)])
-        self._obs = np.concatenate([self._obs, self._observe(init)])
+        self._obs = np.concatenate([self._obs, self._observe_initial(init)])
 
     @property
     def ids(self) -> np.ndarray:
@@ -202,6 +202,10 @@ class _NumpySim(EpisodeSim):
     @abstractmethod
     def _observe(self, state: np.ndarray) -> np.ndarray:
         """(B, state_dim) -> (B, obs_dim) float32 observations."""
+
+    def _observe_initial(self, state: np.ndarray) -> np.ndarray:
+        """The observations right after reset (an env may compute them differently)."""
+        return self._observe(state)
 
     @abstractmethod
     def _rewards(self, terminated: np.ndarray) -> np.ndarray:
@@ -406,6 +410,11 @@ class BatchedAcrobot(_NumpySim):
         s0, s1 = state[:, 0], state[:, 1]
         cols = [np.cos(s0), np.sin(s0), np.cos(s1), np.sin(s1), state[:, 2], state[:, 3]]
         return np.stack(cols, axis=1).astype(np.float32)
+
+    def _observe_initial(self, state: np.ndarray) -> np.ndarray:
+        # gymnasium's reset state is float32, so its first cos / sin are float32 operations,
+        # which round differently from float64-then-cast in about 1 of 10^4 draws
+        return self._observe(state.astype(np.float32))
 
     def _rewards(self, terminated: np.ndarray) -> np.ndarray:
         return np.where(terminated, 0.0, -1.0)

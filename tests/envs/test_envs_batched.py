@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import zlib
+
 import numpy as np
 import pytest
 
@@ -54,7 +56,7 @@ def _compare(sim, envs, action_table, params_note=""):
 @pytest.mark.parametrize("physics", ["consistent", "reference"])
 @pytest.mark.parametrize("env_id", NUMPY_ENVS)
 def test_batched_matches_gymnasium_random_actions_and_params(env_id, physics):
-    rng = np.random.default_rng(abs(hash((env_id, physics))) % 2**32)
+    rng = np.random.default_rng(zlib.crc32(f"{env_id}/{physics}".encode()))
     n = 12
     seeds = rng.integers(0, 2**31, n)
     params = _random_params(env_id, n, rng)
@@ -92,10 +94,12 @@ def test_cartpole_long_episode_truncates_at_500(physics):
 
 @pytest.mark.parametrize("env_id", NUMPY_ENVS)
 def test_reset_reproduces_gymnasium_initial_states(env_id):
-    seeds = np.arange(50) * 7919
+    # thousands of seeds: a last-bit difference in the first observation shows up ~1 in 10^4
+    seeds = np.arange(3000) * 7919
     obs = make_sim(env_id).reset(seeds)
+    env = make_env(env_id)
     for s, o in zip(seeds, obs, strict=True):
-        np.testing.assert_array_equal(make_env(env_id).reset(seed=int(s))[0], o)
+        np.testing.assert_array_equal(env.reset(seed=int(s))[0], o)
 
 
 @pytest.mark.parametrize("env_id", NUMPY_ENVS)
