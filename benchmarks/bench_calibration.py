@@ -15,6 +15,7 @@ repetitions.
 from __future__ import annotations
 
 import argparse
+import os
 import platform
 import time
 from collections.abc import Callable
@@ -26,7 +27,7 @@ import torch
 from threadpoolctl import threadpool_limits
 
 from ccalib.calibration import CCNN, CCDisc, Transitions
-from ccalib.calibration.knn import INDEXES
+from ccalib.calibration.knn import DEFAULT_INDEX, INDEXES
 
 ENVS = {  # env id -> (obs_dim, n_actions), checked against the env below
     "CartPole-v1": (4, 2),
@@ -78,24 +79,18 @@ def make_q(obs_dim: int, n_actions: int, seed: int) -> Callable[[np.ndarray], np
     return q_fn
 
 
-def naive_ccdisc_select(cal: CCDisc, q_fn, obs: np.ndarray) -> np.ndarray:
-    """Baseline: per state, per action Python lookup in a dict of offsets (thesis-code shape)."""
-    table = naive_ccdisc_select.tables.setdefault(
-        id(cal), dict(zip(cal.cell_keys_.tolist(), cal.cell_offset_.tolist(), strict=True))
-    )
+def naive_ccdisc_select(cal: CCDisc, table: dict[int, float], q_fn, obs: np.ndarray) -> np.ndarray:
+    """Baseline: per state, per action Python lookups in a dict of cell offsets (the shape of
+    the thesis code's inference loop). ``table``: cell key -> offset."""
     q = q_fn(obs)
-    grid = cal._disc  # noqa: SLF001 - the baseline needs the fitted grid
     out = np.empty(obs.shape[0], dtype=np.int64)
     for i in range(obs.shape[0]):
-        code = int(grid.state_codes(obs[i : i + 1])[0, 0])
+        code = int(cal.state_codes(obs[i : i + 1])[0, 0])
         vals = [
             q[i, a] - table.get(code * cal.n_actions + a, cal.fallback_) for a in range(q.shape[1])
         ]
         out[i] = int(np.argmax(vals))
     return out
-
-
-naive_ccdisc_select.tables = {}  # type: ignore[attr-defined]
 
 
 def interleaved_medians(fns: dict[str, Callable[[], object]], reps: int) -> dict[str, float]:
@@ -112,13 +107,16 @@ def interleaved_medians(fns: dict[str, Callable[[], object]], reps: int) -> dict
 
 
 def selection_table(data, batches: tuple[int, ...], reps: int) -> list[str]:
+    """Overhead = calibrator offsets time / DQN selection time (the additive cost, robust to
+    machine noise); the end-to-end calibrated selection times are listed beside it."""
     rows = [
-        "| env | batch | DQN µs | +CC-DISC µs | overhead | CC-DISC offsets alone µs | "
-        "naive CC-DISC µs | +CC-NN µs | overhead | CC-NN offsets alone µs |",
+        "| env | batch | DQN µs | CC-DISC offsets µs | CC-DISC overhead | DQN + CC-DISC µs | "
+        "naive CC-DISC select µs | CC-NN offsets µs | CC-NN overhead | DQN + CC-NN µs |",
         "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for env_id, (t, q_fn, disc, nn) in data.items():
         rng = np.random.default_rng(1)
+        table = dict(zip(disc.cell_keys_.tolist(), disc.cell_offset_.tolist(), strict=True))
         for b in batches:
             obs = t.obs[rng.integers(0, len(t), b)] + 0.01 * rng.standard_normal(
                 (b, t.obs_dim)
@@ -131,14 +129,16 @@ def selection_table(data, batches: tuple[int, ...], reps: int) -> list[str]:
                 "nn_only": lambda o=obs, c=nn: c.offsets(o),
             }
             if b <= 250:
-                fns["naive"] = lambda o=obs, q=q_fn, c=disc: naive_ccdisc_select(c, q, o)
+                fns["naive"] = lambda o=obs, q=q_fn, c=disc, tb=table: naive_ccdisc_select(
+                    c, tb, q, o
+                )
             m = interleaved_medians(fns, reps if b > 1 else 5 * reps)
-            naive = f"{m['naive'] * 1e6:.0f}" if "naive" in m else "—"
+            us = {k: f"{v * 1e6:.0f}" for k, v in m.items()}
             rows.append(
-                f"| {env_id} | {b} | {m['dqn'] * 1e6:.0f} | {m['disc'] * 1e6:.0f} | "
-                f"{100 * (m['disc'] / m['dqn'] - 1):+.0f} % | {m['disc_only'] * 1e6:.0f} | "
-                f"{naive} | {m['nn'] * 1e6:.0f} | {100 * (m['nn'] / m['dqn'] - 1):+.0f} % | "
-                f"{m['nn_only'] * 1e6:.0f} |"
+                f"| {env_id} | {b} | {us['dqn']} | {us['disc_only']} | "
+                f"{100 * m['disc_only'] / m['dqn']:+.1f} % | {us['disc']} | "
+                f"{us.get('naive', '—')} | {us['nn_only']} | "
+                f"{100 * m['nn_only'] / m['dqn']:+.0f} % | {us['nn']} |"
             )
     return rows
 
@@ -214,14 +214,19 @@ def run(quick: bool) -> None:
         "",
         f"`python -m benchmarks.bench_calibration{' --quick' if quick else ''}` — "
         f"{platform.processor() or platform.machine()}, torch {torch.__version__} (1 thread), "
-        f"numpy {np.__version__}; {n:,} random-policy calibration transitions per env; "
+        f"numpy {np.__version__}, BLAS 1 thread; load average at start "
+        f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} cores (a shared machine: absolute "
+        f"times are noisy, ratios within a row are interleaved); "
+        f"{n:,} random-policy calibration transitions per env; "
         f"medians of {reps} interleaved repetitions (batch 1: {5 * reps}).",
         "",
         "## Batched action selection (argmax of Q - delta)",
         "",
         "DQN = [256, 256] MLP forward + argmax. CC-DISC: alpha 0.01, 6 bins, min/max 50/500. "
-        "CC-NN: alpha 0.1, k 50, cut-off quantile 0.9, default index "
-        f"`{CCNN().index}` -> see the index table. Naive CC-DISC: per-state dict lookups.",
+        "CC-NN: alpha 0.1, k 50, cut-off quantile 0.9, default index (`auto` = "
+        f"`{DEFAULT_INDEX}`, chosen from the index table). Overhead = offsets time / DQN time. "
+        "Naive CC-DISC: forward pass + per-state, per-action Python dict lookups. "
+        "Targets (DESIGN §8): CC-DISC <= +10 %, CC-NN <= +100 % on batched selection.",
         "",
     ]
     data_default = {
