@@ -31,13 +31,14 @@ class ProgressDisplay:
 
     def __init__(self, console: Console, enabled: bool = True) -> None:
         self.console = console
-        self.enabled = enabled and console.is_terminal
+        self.enabled = enabled
         self.live: Live | None = None
+        self.last_line: tuple[int, int] | None = None
         self.start = time.monotonic()
         self.first_done: int | None = None
 
     def __enter__(self) -> ProgressDisplay:
-        if self.enabled:
+        if self.enabled and self.console.is_terminal:
             self.live = Live(console=self.console, refresh_per_second=2, transient=False)
             self.live.__enter__()
         return self
@@ -59,6 +60,17 @@ class ProgressDisplay:
         if executed > 0 and left:
             per_job = (time.monotonic() - self.start) / executed
             eta = f"{per_job * left:.0f} s"
-        table = status_table("progress", f"{done} done, {left} to go", counts, eta)
         if self.live is not None:
-            self.live.update(table)
+            self.live.update(status_table("progress", f"{done} done, {left} to go", counts, eta))
+        elif self.enabled and (done, left) != self.last_line:
+            # not a terminal (a log file, `ray job logs`): one line whenever a job finishes
+            self.last_line = (done, left)
+            kinds = ", ".join(
+                f"{k} {counts.get((k, 'done'), 0)}/{sum(n for (kk, _), n in counts.items() if kk == k)}"
+                for k in KINDS
+            )
+            failed = sum(n for (_, st), n in counts.items() if st in ("failed", "blocked"))
+            line = f"progress: {done} done, {left} to go ({kinds})"
+            line += f", {failed} failed/blocked" if failed else ""
+            line += f", ETA {eta}" if eta else ""
+            self.console.print(line, markup=False, highlight=False)

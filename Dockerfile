@@ -1,0 +1,34 @@
+# A Ray node image with ccalib installed: use it for the head and every worker node, so that
+# `ray job submit -- ccalib run ...` finds the same code and dependencies everywhere.
+#   docker build -t ccalib .
+#   docker run --rm ccalib ccalib --help
+FROM python:3.11-slim
+
+ENV PIP_NO_CACHE_DIR=1 \
+    PYTHONUNBUFFERED=1 \
+    OMP_NUM_THREADS=1 \
+    MKL_NUM_THREADS=1
+
+# swig and a compiler build Box2D (LunarLander) where no wheel fits
+RUN apt-get update \
+ && apt-get install -y --no-install-recommends build-essential swig \
+ && rm -rf /var/lib/apt/lists/*
+
+WORKDIR /opt/ccalib
+# CPU torch first (a plain `torch` pulls a multi-GB CUDA build); pass
+# --build-arg TORCH_INDEX=https://download.pytorch.org/whl/cu124 for a GPU build
+ARG TORCH_SPEC=torch==2.13.0
+ARG TORCH_INDEX=https://download.pytorch.org/whl/cpu
+RUN pip install --index-url "$TORCH_INDEX" "$TORCH_SPEC"
+
+COPY pyproject.toml README.md alembic.ini ./
+COPY ccalib ./ccalib
+COPY workers ./workers
+COPY service ./service
+COPY migrations ./migrations
+COPY experiments ./experiments
+RUN pip install -e .
+
+# Ray's ports: GCS 6379, dashboard / job submission 8265, client 10001
+EXPOSE 6379 8265 10001
+CMD ["ccalib", "--help"]
