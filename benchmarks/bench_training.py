@@ -4,7 +4,8 @@ Work: per env and algo, ``ccalib.agents.train`` with thesis Table B.1 hyperparam
 short budget (5,000 env steps, ``--quick`` 2,000), one torch thread, CPU. Reported:
 
 - env steps/s of the whole run (rollouts + gradient steps, what a job sees);
-- gradient steps/s: an SB3 callback times each rollout and each block of gradient steps
+- gradient steps/s: an SB3 callback times (process CPU time: robust to other jobs on a
+  shared machine; one torch thread, so CPU time is the job's compute) each rollout and each block of gradient steps
   after it; medians per env step (``c_env``) and per gradient step (``c_grad``). The baseline
   is SB3's own ``DQN.train`` (algo ``dqn``) in the same process; the ratio column is each
   algo's time per gradient step over DQN's;
@@ -68,17 +69,17 @@ class PhaseTimer(BaseCallback):
     def _close_update_phase(self) -> None:
         done = self.model._n_updates - self._n_updates
         if done > 0:
-            self.updates.append((time.perf_counter() - self._t, done))
+            self.updates.append((time.process_time() - self._t, done))
         self._n_updates = self.model._n_updates
 
     def _on_rollout_start(self) -> None:
         if self.rollouts:
             self._close_update_phase()
         self._steps = self.model.num_timesteps
-        self._t = time.perf_counter()
+        self._t = time.process_time()
 
     def _on_rollout_end(self) -> None:
-        now = time.perf_counter()
+        now = time.process_time()
         self.rollouts.append((now - self._t, self.model.num_timesteps - self._steps))
         self._t = now
 
@@ -95,7 +96,9 @@ def measure(env_id: str, algo: str, steps: int) -> dict[str, Any]:
     """Train briefly with phase timing and project the full thesis run."""
     hp = resolve_hparams(env_id, algo, overrides={"total_timesteps": steps})
     timer = PhaseTimer()
+    cpu_start = time.process_time()
     agent = train(env_id, algo, 0, hp, callback=timer)
+    cpu_seconds = time.process_time() - cpu_start
     model = agent.model
     n_env, n_grad = model.num_timesteps, model._n_updates
     predicted = schedule(hp, steps)
@@ -112,6 +115,7 @@ def measure(env_id: str, algo: str, steps: int) -> dict[str, Any]:
         "updates": n_grad,
         "run_s": agent.train_seconds,
         "env_sps": n_env / agent.train_seconds,
+        "env_sps_cpu": n_env / cpu_seconds,
         "grad_sps": 1.0 / c_grad,
         "c_grad": c_grad,
         "c_env_us": c_env * 1e6,
@@ -130,17 +134,21 @@ def render(rows: list[dict[str, Any]], steps: int) -> str:
         "",
         f"Machine: {platform.processor() or platform.machine()}, torch {torch.__version__}, "
         f"{torch.get_num_threads()} thread(s). Short run: {steps} env steps per env x algo, "
-        "seed 0. Per-step costs are medians over SB3's phases (each rollout of `train_freq` "
+        "seed 0. Per-step costs are process CPU time (one thread, so this is the job's own "
+        "compute; wall time on this shared 2-core machine includes waiting for other jobs), "
+        "medians over SB3's phases (each rollout of `train_freq` "
         "env steps, each block of gradient steps after it). Baseline: SB3's own `DQN.train` "
-        "(algo `dqn`), same process. The machine is shared with other jobs: expect noise.",
+        "(algo `dqn`), same process.",
         "",
-        "| env | algo | run env steps/s | grad steps/s | grad step vs DQN | rollout us/step "
-        "| full run: steps / updates | projected s per seed | 25 seeds on 2 cores (h) |",
-        "|---|---|---:|---:|---:|---:|---:|---:|---:|",
+        "| env | algo | run env steps/s (wall) | run env steps/s (CPU) | grad steps/s "
+        "| grad step vs DQN | rollout us/step | full run: steps / updates "
+        "| projected s per seed | 25 seeds on 2 cores (h) |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for r in rows:
         lines.append(
-            f"| {r['env']} | {r['algo']} | {r['env_sps']:,.0f} | {r['grad_sps']:,.0f} | "
+            f"| {r['env']} | {r['algo']} | {r['env_sps']:,.0f} | {r['env_sps_cpu']:,.0f} | "
+            f"{r['grad_sps']:,.0f} | "
             f"{r['c_grad'] / base[r['env']]:.2f}x | {r['c_env_us']:,.0f} | "
             f"{r['full_steps']:,} / {r['full_updates']:,} | {r['per_seed_s']:,.0f} | "
             f"{r['protocol_h']:.2f} |"
