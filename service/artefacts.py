@@ -13,8 +13,14 @@ class ArtefactStore:
     def __init__(self, root: str | Path) -> None:
         self.root = Path(root).resolve()
 
-    def path(self, *parts: str) -> Path:
-        return self.root.joinpath(*parts)
+    def path(self, rel_or_abs: str | Path) -> Path:
+        """The file behind a stored artefact path (stored paths are relative to ``root``, so a
+        workspace can be moved or copied)."""
+        p = Path(rel_or_abs)
+        return p if p.is_absolute() else self.root / p
+
+    def rel(self, path: Path) -> str:
+        return path.relative_to(self.root).as_posix()
 
     def write(self, rel: str, data: bytes) -> Path:
         target = self.root / rel
@@ -35,10 +41,8 @@ class ArtefactStore:
         return self.root / rel
 
     def read(self, rel_or_abs: str | Path) -> bytes:
-        p = Path(rel_or_abs)
-        return (p if p.is_absolute() else self.root / p).read_bytes()
+        return self.path(rel_or_abs).read_bytes()
 
     def read_dir(self, rel_or_abs: str | Path) -> dict[str, bytes]:
-        p = Path(rel_or_abs)
-        d = p if p.is_absolute() else self.root / p
+        d = self.path(rel_or_abs)
         return {f.name: f.read_bytes() for f in sorted(d.iterdir()) if f.is_file()}

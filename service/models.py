@@ -15,6 +15,7 @@ from sqlalchemy import (
     DateTime,
     Float,
     ForeignKey,
+    Index,
     Integer,
     String,
     Text,
@@ -56,6 +57,8 @@ class Job(Base):
     started_at: Mapped[datetime | None] = mapped_column(DateTime, nullable=True)
     finished_at: Mapped[datetime | None] = mapped_column(DateTime, nullable=True)
     duration_s: Mapped[float | None] = mapped_column(Float, nullable=True)
+    node_id: Mapped[str | None] = mapped_column(String(64), nullable=True)  # the Ray node
+    worker_pid: Mapped[int | None] = mapped_column(Integer, nullable=True)
 
 
 class JobDependency(Base):
@@ -130,7 +133,10 @@ class Ratio(Base):
     """Per-seed improvement ratio (thesis §5.1) of one calibrator at one shift value."""
 
     __tablename__ = "ratios"
-    __table_args__ = (UniqueConstraint("experiment_id", "calibrator_key", "shift_value"),)
+    __table_args__ = (
+        UniqueConstraint("experiment_id", "calibrator_key", "shift_value"),
+        Index("ix_ratios_experiment_method", "experiment_id", "method"),
+    )
 
     id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
     experiment_id: Mapped[int] = mapped_column(ForeignKey("experiments.id"), index=True)

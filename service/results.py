@@ -20,10 +20,11 @@ from service.store import DONE, RUNNING, Store, upsert, utcnow
 from workers.tasks import returns_to_npz
 
 
-def _finish(s: Any, key: str) -> bool:
+def _finish(s: Any, key: str, result: dict[str, Any]) -> bool:
     job = s.get(Job, key)
     if job is None or job.status != RUNNING:
         return False  # already recorded (or released): never record twice
+    job.node_id, job.worker_pid = result.get("_node_id"), result.get("_worker_pid")
     now = utcnow()
     job.status, job.error, job.finished_at = DONE, None, now
     job.lease_owner = job.lease_expires_at = None
@@ -36,7 +37,7 @@ def record_train(store: Store, art: ArtefactStore, job: Job, result: dict[str, A
     path = art.write(f"models/{job.key}.zip", result["model"])
     art.write(f"models/{job.key}.curve.json", json.dumps(result.get("curve", {})).encode())
     with store.session() as s:
-        if not _finish(s, job.key):
+        if not _finish(s, job.key, result):
             return False
         upsert(
             s,
@@ -52,7 +53,7 @@ def record_train(store: Store, art: ArtefactStore, job: Job, result: dict[str, A
                     "nominal_return": result["nominal_return"],
                     "nominal_episodes": p["nominal_episodes"],
                     "train_seconds": result["train_seconds"],
-                    "model_uri": str(path),
+                    "model_uri": art.rel(path),
                 }
             ],
             ["job_key"],
@@ -64,7 +65,7 @@ def record_calibrate(store: Store, art: ArtefactStore, job: Job, result: dict[st
     p = job.payload
     path = art.write_dir(f"calibrators/{job.key}", result["files"])
     with store.session() as s:
-        if not _finish(s, job.key):
+        if not _finish(s, job.key, result):
             return False
         upsert(
             s,
@@ -78,7 +79,7 @@ def record_calibrate(store: Store, art: ArtefactStore, job: Job, result: dict[st
                     "n_transitions": result["n_transitions"],
                     "fit_seconds": result["fit_seconds"],
                     "summary": _jsonable(result["summary"]),
-                    "artefact_uri": str(path),
+                    "artefact_uri": art.rel(path),
                 }
             ],
             ["job_key"],
@@ -102,12 +103,12 @@ def record_evaluate(store: Store, art: ArtefactStore, job: Job, result: dict[str
             "std_return": float(returns[i].std()),
             "action_change": float(result["action_change"][i]),
             "fallback": float(result["fallback"][i]),
-            "returns_uri": str(path),
+            "returns_uri": art.rel(path),
         }
         for i, v in enumerate(p["values"])
     ]
     with store.session() as s:
-        if not _finish(s, job.key):
+        if not _finish(s, job.key, result):
             return False
         upsert(s, Evaluation, rows, ["job_key", "shift_value"])
     return True

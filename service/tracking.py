@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 from sqlalchemy import select
 
+from service.artefacts import ArtefactStore
 from service.models import Agent, Calibrator, Evaluation, ExperimentJob, Job, TrackingRun
 from service.spec import ExperimentSpec
 from service.store import DONE, Store, upsert
@@ -41,10 +42,17 @@ def _flat(prefix: str, obj: Any) -> dict[str, str]:
 class Tracker:
     """Logs finished jobs to an MLflow tracking store (a URI: sqlite:///..., http://...)."""
 
-    def __init__(self, store: Store, tracking_uri: str, artifact_root: Path | None = None) -> None:
+    def __init__(
+        self,
+        store: Store,
+        artefacts: ArtefactStore,
+        tracking_uri: str,
+        artifact_root: Path | None = None,
+    ) -> None:
         from mlflow.tracking import MlflowClient
 
         self.store = store
+        self.art = artefacts
         self.uri = tracking_uri
         self.artifact_root = artifact_root
         self.client = MlflowClient(tracking_uri=tracking_uri)
@@ -154,7 +162,7 @@ class Tracker:
         run = self._new_run(
             exp_id, spec, key, f"{agent.algo}-seed{agent.seed}", "train", None, params
         )
-        curve_path = Path(agent.model_uri).with_suffix(".curve.json")
+        curve_path = self.art.path(agent.model_uri).with_suffix(".curve.json")
         series: dict[str, list[tuple[int, float]]] = {}
         if curve_path.exists():
             series = {
@@ -164,7 +172,7 @@ class Tracker:
         series["train_seconds"] = [(0, agent.train_seconds)]
         self._metrics(run, series)
         self.client.set_tag(run, "ccalib.kept", str(agent.nominal_return >= spec.threshold()))
-        self.client.log_artifact(run, agent.model_uri, "model")
+        self.client.log_artifact(run, str(self.art.path(agent.model_uri)), "model")
         self._finish(exp_id, key, run)
         return run
 
@@ -187,7 +195,7 @@ class Tracker:
             if isinstance(v, int | float) and not isinstance(v, bool) and v is not None
         }
         self._metrics(run, {**numeric, "fit_seconds": [(0, cal.fit_seconds)]})
-        self.client.log_artifacts(run, cal.artefact_uri, "calibrator")
+        self.client.log_artifacts(run, str(self.art.path(cal.artefact_uri)), "calibrator")
         self._finish(exp_id, key, run)
         return run
 
@@ -228,7 +236,7 @@ class Tracker:
             },
         )
         if rows:
-            returns = np.load(rows[0].returns_uri)["returns"]
+            returns = np.load(self.art.path(rows[0].returns_uri))["returns"]
             buf = io.StringIO()
             w = csv.writer(buf)
             w.writerow([payload["param"]] + [f"episode_{i}" for i in range(returns.shape[1])])

@@ -60,4 +60,4 @@ class Workspace:
 
         self.root.mkdir(parents=True, exist_ok=True)
         root = self.mlflow_artifacts if self.embedded_mlflow else None
-        return Tracker(store, self.mlflow_uri, artifact_root=root)
+        return Tracker(store, self.artefacts(), self.mlflow_uri, artifact_root=root)

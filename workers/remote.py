@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from typing import Any
 
 import ray
@@ -17,6 +18,19 @@ RESOURCES: dict[str, dict[str, Any]] = {
 FUNCTIONS = {"train": run_train, "calibrate": run_calibrate, "evaluate": run_evaluate}
 
 
+def _traced(fn: Any) -> Any:
+    """Run ``fn`` and add where it ran (Ray node id, worker pid) to its result."""
+
+    def run(*args: Any) -> dict[str, Any]:
+        result = fn(*args)
+        result["_node_id"] = ray.get_runtime_context().get_node_id()
+        result["_worker_pid"] = os.getpid()
+        return result
+
+    run.__name__ = run.__qualname__ = fn.__name__  # Ray names the task (and process) after it
+    return run
+
+
 def remote_functions(max_retries: int = 3) -> dict[str, Any]:
     """Ray retries a job whose worker process died (a system failure) up to ``max_retries``
     times; an exception raised by the job itself is deterministic and is not retried."""
@@ -26,6 +40,6 @@ def remote_functions(max_retries: int = 3) -> dict[str, Any]:
             retry_exceptions=False,
             runtime_env={"env_vars": {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}},
             **RESOURCES[kind],
-        )(fn)
+        )(_traced(fn))
         for kind, fn in FUNCTIONS.items()
     }

@@ -7,6 +7,7 @@ import os
 import uuid
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import pytest
 from tiny_spec import TINY_SPEC  # noqa: F401 — re-exported for fixtures
@@ -45,14 +46,41 @@ def _postgres_database() -> Iterator[str]:
         conn.close()
 
 
-@pytest.fixture(params=["sqlite", pytest.param("postgresql", marks=pytest.mark.postgres)])
-def db_url(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[str]:
-    """A fresh, empty results database on each backend."""
-    if request.param == "sqlite":
-        yield f"sqlite:///{tmp_path / 'results.db'}"
-        return
+@pytest.fixture
+def postgres_url() -> Iterator[str]:
+    """A fresh, empty database on the PostgreSQL server (skipped without one, except in CI)."""
     if not POSTGRES_URL:
         if os.environ.get("CI"):
             pytest.fail("CI must run the PostgreSQL tests: CCALIB_TEST_POSTGRES_URL is not set")
         pytest.skip("CCALIB_TEST_POSTGRES_URL is not set (.ci/run starts a PostgreSQL server)")
     yield from _postgres_database()
+
+
+@pytest.fixture(params=["sqlite", pytest.param("postgresql", marks=pytest.mark.postgres)])
+def db_url(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[str]:
+    """A fresh, empty results database on each backend."""
+    if request.param == "sqlite":
+        yield f"sqlite:///{tmp_path / 'results.db'}"
+    else:
+        yield request.getfixturevalue("postgres_url")
+
+
+@pytest.fixture(scope="session")
+def tiny_run(ray_local: None, tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+    """The tiny experiment, run once per session, uninterrupted, on SQLite with MLflow."""
+    from service.report import ratios_frame
+    from service.scheduler import Driver
+    from service.spec import parse_spec
+    from service.workspace import Workspace
+
+    ws = Workspace.resolve(tmp_path_factory.mktemp("tiny") / "ws")
+    store = ws.store()
+    tracker = ws.tracker(store)
+    summary = Driver(store, ws.artefacts(), tracker).run(parse_spec(TINY_SPEC))
+    return {
+        "workspace": ws,
+        "store": store,
+        "tracker": tracker,
+        "summary": summary,
+        "ratios": ratios_frame(store, summary.experiment_id),
+    }

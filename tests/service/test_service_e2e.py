@@ -3,7 +3,7 @@ in CI) and a real MLflow store, in a temporary workspace."""
 
 from __future__ import annotations
 
-from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -17,13 +17,23 @@ from service.spec import parse_spec
 from service.workspace import Workspace
 
 
-def test_tiny_experiment_end_to_end(ray_local: None, tmp_path: Path, db_url: str) -> None:
-    ws = Workspace.resolve(tmp_path / "ws", db=db_url)
+@pytest.fixture(params=["sqlite", pytest.param("postgresql", marks=pytest.mark.postgres)])
+def first_run(request: pytest.FixtureRequest, tiny_run: dict[str, Any]) -> dict[str, Any]:
+    """The session's SQLite run, or a fresh run against PostgreSQL."""
+    if request.param == "sqlite":
+        return tiny_run
+    url = request.getfixturevalue("postgres_url")
+    ws = Workspace.resolve(request.getfixturevalue("tmp_path") / "ws", db=url)
     store = ws.store()
     tracker = ws.tracker(store)
-    spec = parse_spec(TINY_SPEC)
+    summary = Driver(store, ws.artefacts(), tracker).run(parse_spec(TINY_SPEC))
+    return {"workspace": ws, "store": store, "tracker": tracker, "summary": summary}
 
-    first = Driver(store, ws.artefacts(), tracker).run(spec)
+
+def test_tiny_experiment_end_to_end(first_run: dict[str, Any]) -> None:
+    ws, store, tracker = first_run["workspace"], first_run["store"], first_run["tracker"]
+    spec = parse_spec(TINY_SPEC)
+    first = first_run["summary"]
     assert first.ok, first.failed
     assert first.executed == {"train": 2, "calibrate": 4, "evaluate": 6}
 
@@ -38,7 +48,7 @@ def test_tiny_experiment_end_to_end(ray_local: None, tmp_path: Path, db_url: str
         jobs = {j.key: j for j in s.scalars(select(Job))}
     assert len(evals) == 12 and all(j.status == "done" for j in jobs.values())
     for e in evals:  # the stored mean is the mean of the per-episode returns artefact
-        stored = np.load(e.returns_uri)
+        stored = np.load(ws.artefacts().path(e.returns_uri))
         i = jobs[e.job_key].payload["values"].index(e.shift_value)
         assert stored["returns"].shape == (2, 5)
         assert e.mean_return == pytest.approx(stored["returns"][i].mean())

@@ -15,6 +15,7 @@ from service.planner import PlannedJob, job_key
 from service.query import ReadOnlyError, run_query
 from service.store import BLOCKED, DONE, PENDING, RUNNING, Store, current_revision, make_engine
 
+HEAD = "0002"
 TABLES = {"experiments", "jobs", "job_dependencies", "experiment_jobs", "agents", "calibrators",
           "evaluations", "ratios", "reports", "tracking_runs", "alembic_version"}  # fmt: skip
 
@@ -31,7 +32,7 @@ def _dag() -> list[PlannedJob]:
 def test_first_use_creates_the_schema(db_url: str) -> None:
     store = Store(db_url)
     assert set(inspect(store.engine).get_table_names()) >= TABLES
-    assert current_revision(store.engine) == "0001"
+    assert current_revision(store.engine) == HEAD
     Store(db_url)  # applying the migrations again is a no-op
     if db_url.startswith("sqlite"):
         with store.engine.connect() as conn:
@@ -154,3 +155,31 @@ def test_readonly_engine_needs_an_existing_database(tmp_path: Path) -> None:
     with pytest.raises(FileNotFoundError):
         make_engine(f"sqlite:///{tmp_path / 'none.db'}", readonly=True)
     assert not (tmp_path / "none.db").exists()
+
+
+def test_migration_upgrades_an_old_database_with_data(db_url: str) -> None:
+    """A database created at revision 0001 and filled keeps its rows through ``upgrade``."""
+    from service.store import downgrade, upgrade
+
+    engine = make_engine(db_url)
+    upgrade(engine, "0001")
+    assert current_revision(engine) == "0001"
+    with engine.begin() as conn:
+        conn.execute(text(
+            "INSERT INTO experiments (name, spec, spec_hash, status, created_at, updated_at) "
+            "VALUES ('old', '{}', 'h', 'done', '2026-01-01', '2026-01-01')"
+        ))  # fmt: skip
+        conn.execute(text(
+            "INSERT INTO jobs (key, kind, status, payload, attempts, created_at) "
+            "VALUES ('k1', 'train', 'done', '{}', 1, '2026-01-01')"
+        ))  # fmt: skip
+    store = Store(db_url)  # first use migrates to head
+    assert current_revision(store.engine) == HEAD
+    assert [e.name for e in store.experiments()] == ["old"]
+    (job,) = store.jobs()
+    assert (job.key, job.status, job.node_id, job.worker_pid) == ("k1", DONE, None, None)
+    cols = {c["name"] for c in inspect(store.engine).get_columns("jobs")}
+    assert {"node_id", "worker_pid"} <= cols
+    downgrade(store.engine, "0001")  # and the downgrade path works too
+    assert current_revision(store.engine) == "0001"
+    assert run_query(db_url, "SELECT name FROM experiments")["name"].tolist() == ["old"]
