@@ -112,6 +112,8 @@ class CCNNSpec(_Strict):
     quantile: Literal["exact", "reference"] = "exact"
     truncation_as_terminal: bool = False
     action_as_feature: bool = False
+    # an action the greedy agent (almost) never took is out of distribution: fallback offset
+    sparse_actions: Literal["raise", "fallback"] = "fallback"
     options: dict[str, Any] = Field(default_factory=dict)  # index choice, ...
 
 
