@@ -37,7 +37,9 @@ def upgrade() -> None:
         sa.UniqueConstraint("name"),
     )
     with op.batch_alter_table("sweeps", schema=None) as batch_op:
-        batch_op.create_index(batch_op.f("ix_sweeps_experiment_id"), ["experiment_id"], unique=False)
+        batch_op.create_index(
+            batch_op.f("ix_sweeps_experiment_id"), ["experiment_id"], unique=False
+        )
 
     op.create_table(
         "sweep_trials",
