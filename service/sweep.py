@@ -34,6 +34,7 @@ Design (DESIGN.md §2 applies unchanged):
 from __future__ import annotations
 
 import copy
+import dataclasses
 import hashlib
 import itertools
 import json
@@ -51,7 +52,7 @@ import numpy as np
 import yaml
 from pydantic import Field, ValidationError, model_validator
 from ray import tune
-from sqlalchemy import select
+from sqlalchemy import select, update
 
 import service.sweep_models  # noqa: F401 — registers the sweep tables on service.models.Base
 from service.models import Agent, Evaluation, Job
@@ -434,7 +435,7 @@ def resolve_sweep(sweep: SweepSpec, store: Store) -> SweepPlan:
                 )
             )
             break
-    if errors:
+    if errors or algo is None:
         raise SpecError(errors, "sweep")
     jobs = [j for j in store.jobs(exp.id) if j.kind == "train" and j.payload["algo"] == algo]
     unfinished = [j for j in jobs if j.status != DONE]
@@ -465,8 +466,7 @@ def resolve_sweep(sweep: SweepSpec, store: Store) -> SweepPlan:
         for r in frame.itertuples()
     )
     plan = SweepPlan(sweep, exp.id, spec, algo, agents, tuple(trials), ())
-    hashes = tuple(_hash(plan.trial_ident(t)) for t in trials)
-    return SweepPlan(sweep, exp.id, spec, algo, agents, tuple(trials), hashes)
+    return dataclasses.replace(plan, hashes=tuple(_hash(plan.trial_ident(t)) for t in trials))
 
 
 # --------------------------------------------------------------------------------------------
@@ -699,7 +699,7 @@ class _Sink:
         run_id = self._log(trial, row)
         with self.store.session() as s:
             s.execute(
-                SweepTrial.__table__.update()
+                update(SweepTrial)
                 .where(
                     SweepTrial.sweep_id == self.sweep_id, SweepTrial.config_hash == trial["hash"]
                 )
@@ -826,11 +826,7 @@ def _register(store: Store, plan: SweepPlan) -> Sweep:
 
 def _update(store: Store, sweep_id: int, **values: Any) -> None:
     with store.session() as s:
-        s.execute(
-            Sweep.__table__.update()
-            .where(Sweep.id == sweep_id)
-            .values(**values, updated_at=utcnow())
-        )
+        s.execute(update(Sweep).where(Sweep.id == sweep_id).values(**values, updated_at=utcnow()))
 
 
 def _models(store: Store, ws: Workspace, agents: Sequence[AgentRef]) -> list[dict[str, Any]]:

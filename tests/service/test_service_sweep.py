@@ -9,7 +9,8 @@ evaluation for the baseline of an overridden grid.
 from __future__ import annotations
 
 import copy
-from collections.abc import Iterator
+import shutil
+import sqlite3
 from pathlib import Path
 from typing import Any
 
@@ -23,8 +24,7 @@ from tiny_spec import TINY_SPEC
 from ccalib.stats import headline, improvement_ratio
 from service.models import Agent
 from service.report import ratios_frame
-from service.scheduler import Driver
-from service.spec import SpecError, parse_spec
+from service.spec import SpecError
 from service.store import Store
 from service.sweep import (
     expand_search,
@@ -50,26 +50,31 @@ ALPHA_SWEEP: dict[str, Any] = {
     "max_concurrent_trials": 2,
 }
 # k = 600 passes validation (<= 1000 transitions) but CartPole's two actions cannot both have
-# k + 1 = 601 of 1000 calibration points, so CC-NN's fit raises for every agent.
+# k + 1 = 601 of 1000 calibration points, so with sparse_actions = raise CC-NN's fit raises.
 FAILING_SWEEP: dict[str, Any] = {
     "name": "tiny-k",
     "experiment": "tiny",
     "method": "cc-nn",
-    "base": {"alpha": NN["alpha"]},
+    "base": {"alpha": NN["alpha"], "sparse_actions": "raise"},
     "search": {"k": {"grid": [NN["k"], 600]}},
     "evaluation": {"episodes": 3, "shift": {"values": [0.5, 1.0]}},
 }
 
 
 @pytest.fixture(scope="module")
-def tiny(ray_local: None, tmp_path_factory: pytest.TempPathFactory) -> Iterator[Workspace]:
-    """A workspace holding the finished tiny experiment (trained, calibrated, evaluated)."""
-    ws = Workspace.resolve(tmp_path_factory.mktemp("sweep") / "ws")
-    store = ws.store()
-    summary = Driver(store, ws.artefacts(), ws.tracker(store)).run(parse_spec(TINY_SPEC))
-    assert summary.ok, summary.failed
-    store.close()
-    yield ws
+def tiny(tiny_run: dict[str, Any], tmp_path_factory: pytest.TempPathFactory) -> Workspace:
+    """A private copy of the session's finished tiny experiment (results database and
+    artefacts; artefact paths are relative), with a fresh MLflow store, so the sweeps' rows
+    and runs never show up in other tests."""
+    assert tiny_run["summary"].ok, tiny_run["summary"].failed
+    src: Workspace = tiny_run["workspace"]
+    dst = tmp_path_factory.mktemp("sweep") / "ws"
+    dst.mkdir()
+    # SQLite's backup API: a WAL database's recent pages live in its -wal file
+    with sqlite3.connect(src.root / "results.db") as a, sqlite3.connect(dst / "results.db") as b:
+        a.backup(b)
+    shutil.copytree(src.root / "artifacts", dst / "artifacts")
+    return Workspace.resolve(dst)
 
 
 def _rows(ws: Workspace, name: str) -> dict[str, SweepTrial]:
@@ -90,6 +95,8 @@ def _sweep_runs(ws: Workspace, name: str) -> tuple[list[Any], list[Any]]:
 
     client = MlflowClient(ws.mlflow_uri)
     exp = client.get_experiment_by_name("tiny")
+    if exp is None:  # nothing logged to this MLflow store yet
+        return [], []
     runs = client.search_runs(
         [exp.experiment_id], f"tags.`ccalib.sweep` = '{name}'", max_results=1000
     )
@@ -336,7 +343,7 @@ def test_failing_trial_is_recorded_while_others_complete(
     direct = run_evaluate(
         {"env": a.env, "physics": a.physics, "agent": a.job_key, "param": "length",
          "values": [0.5, 1.0], "episodes": 3, "seed": 0, "calibrator": None},
-        {"bytes": Path(a.model_uri).read_bytes(), "env": a.env, "algo": a.algo, "seed": a.seed,
+        {"bytes": tiny.artefacts().read(a.model_uri), "env": a.env, "algo": a.algo, "seed": a.seed,
          "hparams": a.hyperparameters},
         None,
     )  # fmt: skip
