@@ -21,7 +21,8 @@ Design (DESIGN.md §2 applies unchanged):
   and a pass over the ``ResultGrid`` after ``fit`` records anything the callback did not see.
 * **Resume.** Trials already ``done`` in ``sweep_trials`` are dropped from the search space
   (the store is the source of truth). If configs remain and ``<workspace>/tune/<name>`` holds
-  a restorable Tune run of the same spec over them, ``Tuner.restore(..., resume_errored=True)``
+  a restorable Tune run whose trials all belong to this sweep and include every remaining
+  one (a restored run's search space cannot change), ``Tuner.restore(..., resume_errored=True)``
   continues it: trials Tune finished are not run again (their results come back from Tune's
   storage), unfinished and errored ones run again. Otherwise the folder is replaced by a fresh
   Tune run over the remaining configs.
@@ -177,7 +178,12 @@ class TrialConfig:
         return calibrator_params(self.method)
 
     def label(self) -> str:
-        return ",".join(f"{k}={v}" for k, v in self.config.items())
+        return config_label(self.config)
+
+
+def config_label(config: Mapping[str, Any]) -> str:
+    """A trial's short name, e.g. ``alpha=0.05,bins=4`` (MLflow run names, tables)."""
+    return ",".join(f"{k}={v}" for k, v in config.items())
 
 
 def _structure_errors(sweep: SweepSpec) -> list[tuple[str, str]]:
@@ -731,8 +737,8 @@ class _Sink:
         }
         if row["error"]:
             tags["ccalib.error"] = row["error"][:5000]
-        label = ",".join(f"{k}={v}" for k, v in trial["config"].items())
-        run = client.create_run(exp_id, run_name=label[:250], tags=tags).info.run_id
+        name = config_label(trial["config"])[:250]
+        run = client.create_run(exp_id, run_name=name, tags=tags).info.run_id
         params = [Param(k, v) for k, v in _flat_params(trial).items()]
         now = int(time.time() * 1000)
         metrics: list[Metric] = []
