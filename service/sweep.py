@@ -1111,13 +1111,13 @@ def run_sweep(
     store = workspace.store()
     try:
         plan = resolve_sweep(sweep, store)  # raises before anything is written
-        init_ray(ray_address)
         row = _register(store, plan)
         parent = _parent_run(workspace, store, plan, row, fresh=not resume)
         done = {h for h, r in _trial_rows(store, row.id).items() if r.status == DONE}
         pending = [i for i, h in enumerate(plan.hashes) if not (resume and h in done)]
         restored = False
-        if pending:
+        if pending:  # Ray only when there is work
+            init_ray(ray_address)
             models = _models(store, workspace, plan.agents)
             refs = {a.key: ray.put(m) for a, m in zip(plan.agents, models, strict=True)}
             mu_u = _baseline(store, plan, row, refs)
