@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import os
+import shlex
 import subprocess
 import sys
+import time
 from pathlib import Path
 from typing import Annotated
 
@@ -83,6 +85,9 @@ def _execute(spec, ws, ray_address: str | None, num_cpus: int | None, progress: 
     from service.scheduler import Driver, init_ray
 
     store = ws.store()
+    # every path is absolute from here on; a Ray job's working dir (the cwd) can be cleaned up
+    # under a long-running driver, so the driver works from its workspace instead
+    os.chdir(ws.root)
     tracker = ws.tracker(store)
     init_ray(ray_address, num_cpus=num_cpus)
     with ProgressDisplay(out, enabled=progress) as display:
@@ -138,6 +143,64 @@ def run(
     spec = _spec_or_exit(spec_path)  # validated before anything is written
     ws = _workspace(workspace, db, mlflow)
     raise typer.Exit(_execute(spec, ws, ray_address, num_cpus, progress))
+
+
+SUBMIT_EXCLUDES = [".venv", ".git", "ccalib-workspace", "benchmarks/.cache", "**/__pycache__",
+                   "*.db", "mlruns", "mlartifacts"]  # fmt: skip
+
+
+@app.command()
+def submit(
+    spec_path: Annotated[Path, typer.Argument(metavar="SPEC.yaml", help="Experiment spec")],
+    address: Annotated[
+        str,
+        typer.Option(
+            help="Ray dashboard address, e.g. http://HEAD:8265", envvar="RAY_API_SERVER_ADDRESS"
+        ),
+    ] = "http://127.0.0.1:8265",
+    workspace: Workspace_ = None,
+    db: Db = None,
+    mlflow: Mlflow = None,
+    working_dir: Annotated[Path, typer.Option(help="Uploaded as the job's working dir")] = Path(
+        "."
+    ),
+) -> None:
+    """Submit an experiment as a Ray job (like `ray job submit --working-dir . -- ccalib run`)."""
+    from ray.job_submission import JobSubmissionClient
+
+    _spec_or_exit(spec_path)  # a bad spec is refused here, before anything reaches the cluster
+    try:
+        rel = spec_path.resolve().relative_to(working_dir.resolve())
+    except ValueError:
+        raise _fail(
+            f"SPEC.yaml: {spec_path} is not inside the working dir {working_dir}", 2
+        ) from None
+    entry = ["ccalib", "run", rel.as_posix(), "--no-progress"]
+    if workspace is None:
+        err.print("note: no --workspace: artefacts go to the job's (temporary) working dir on the "
+                  "head node; give a path on the head or on shared storage", markup=False)  # fmt: skip
+    else:
+        workspace = workspace.resolve()
+    for flag, value in (("--workspace", workspace), ("--db", db), ("--mlflow", mlflow)):
+        if value is not None:
+            entry += [flag, str(value)]
+    job_id = None
+    deadline = time.monotonic() + 90
+    while job_id is None:
+        try:
+            job_id = JobSubmissionClient(address).submit_job(
+                entrypoint=" ".join(shlex.quote(x) for x in entry),
+                runtime_env={"working_dir": str(working_dir), "excludes": SUBMIT_EXCLUDES},
+            )
+        except Exception as exc:  # noqa: BLE001 — any connection or submission error
+            # a head node that just started has no job agent yet: wait for it a little
+            if "No available agent" in str(exc) and time.monotonic() < deadline:
+                time.sleep(2)
+                continue
+            raise _fail(f"--address {address}: cannot submit the job: {exc}", 1) from None
+    out.print(f"submitted Ray job {job_id}", markup=False)
+    out.print(f"follow its logs:  ray job logs --follow {job_id} --address {address}", markup=False)
+    out.print(f"its status:       ray job status {job_id} --address {address}", markup=False)
 
 
 @app.command()
@@ -271,6 +334,20 @@ def query(
         for row in df.itertuples(index=False):
             table.add_row(*[str(v) for v in row])
         out.print(table)
+
+
+@app.command()
+def sweep(
+    sweep_path: Annotated[Path, typer.Argument(metavar="SWEEP.yaml", help="Sweep spec")],
+    workspace: Workspace_ = None,
+    db: Db = None,
+    mlflow: Mlflow = None,
+    ray_address: RayAddress = None,
+) -> None:
+    """Ray Tune over calibration hyperparameters on an experiment's trained agents."""
+    from service.sweep import main_sweep
+
+    raise typer.Exit(main_sweep(str(sweep_path), workspace, db, mlflow, ray_address))
 
 
 @app.command()

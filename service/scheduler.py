@@ -60,6 +60,11 @@ class RunSummary:
         return self.complete and not any(st in (FAILED, BLOCKED) for (_, st) in self.counts)
 
 
+# A private local Ray binds to loopback only. Ray turns 127.0.0.1 into the host's routed
+# address, so another loopback address is named: all of 127.0.0.0/8 stays on this host.
+LOCAL_NODE_IP = "127.0.0.2"
+
+
 def init_ray(address: str | None = None, num_cpus: int | None = None) -> None:
     """Join ``address`` (a cluster, or ``auto``) or start a private local Ray."""
     if ray.is_initialized():
@@ -68,7 +73,13 @@ def init_ray(address: str | None = None, num_cpus: int | None = None) -> None:
         ray.init(address=address, log_to_driver=False)
     else:
         # "local" never joins a stale cluster left in /tmp/ray by an earlier session
-        ray.init(address="local", num_cpus=num_cpus, include_dashboard=False, log_to_driver=False)
+        ray.init(
+            address="local",
+            num_cpus=num_cpus,
+            include_dashboard=False,
+            log_to_driver=False,
+            _node_ip_address=LOCAL_NODE_IP,
+        )
 
 
 def cluster_cpus() -> int:

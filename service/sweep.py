@@ -54,6 +54,7 @@ import yaml
 from pydantic import Field, ValidationError, model_validator
 from ray import tune
 from sqlalchemy import select, update
+from sqlalchemy.engine import make_url
 
 import service.sweep_models  # noqa: F401 — registers the sweep tables on service.models.Base
 from service.models import Agent, Evaluation, Job
@@ -1191,6 +1192,12 @@ def main_sweep(
     try:
         sweep = load_sweep(path)
         ws = Workspace.resolve(workspace, db, mlflow)
+        db_file = make_url(ws.db_url).database if ws.db_url.startswith("sqlite") else None
+        if db_file and not Path(db_file).exists():  # nothing to sweep over: write nothing
+            raise SpecError(
+                [("experiment", f"no results database at {db_file}: run the experiment first")],
+                path,
+            )
         result = run_sweep(sweep, ws, ray_address)
     except SpecError as exc:
         err.print(str(exc), markup=False, highlight=False)

@@ -33,12 +33,14 @@ def _traced(fn: Any) -> Any:
 
 def remote_functions(max_retries: int = 3) -> dict[str, Any]:
     """Ray retries a job whose worker process died (a system failure) up to ``max_retries``
-    times; an exception raised by the job itself is deterministic and is not retried."""
+    times; an exception raised by the job itself is deterministic and is not retried.
+
+    No per-task ``runtime_env``: tasks inherit the job's (a submitted job's working dir), and
+    Ray sets ``OMP_NUM_THREADS`` to the task's CPUs; each job also pins torch to one thread."""
     return {
         kind: ray.remote(
             max_retries=max_retries,
             retry_exceptions=False,
-            runtime_env={"env_vars": {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}},
             **RESOURCES[kind],
         )(_traced(fn))
         for kind, fn in FUNCTIONS.items()

@@ -177,6 +177,12 @@ class CCNN:
             self.cutoffs_[g] = np.quantile(dist.max(axis=1), self.max_distance_quantile)
             point_offsets.append(_neighbour_quantile(self.point_scores_[rows][idx], self._rank))
             self._indexes.append(index)
+        if not point_offsets:  # with sparse_actions="fallback" every action may be too sparse
+            sizes = ", ".join(f"action {g}: {rows.size}" for g, rows in enumerate(self._rows))
+            raise ValueError(
+                f"k={self.k} needs at least k + 1 = {self.k + 1} points for some action, but "
+                f"no action has that many ({sizes}); lower k or collect more transitions"
+            )
         self.n_point_sets_ = int(sum(p.size for p in point_offsets))
         self.fallback_ = float(np.concatenate(point_offsets).max())
 

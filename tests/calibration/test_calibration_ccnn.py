@@ -116,6 +116,9 @@ def test_sparse_actions() -> None:
     nn = CCNN(k=10, sparse_actions="fallback").fit(t, q_fn, 0.99)
     off, mask = nn.offsets_with_fallback(rng.standard_normal((7, 2)))
     assert mask[:, 2].all() and np.all(off[:, 2] == nn.summary()["fallback"])
+    # when no action has k + 1 points there is no offset to fall back to: a clear error
+    with pytest.raises(ValueError, match="no action has that many"):
+        CCNN(k=400, sparse_actions="fallback").fit(t, q_fn, 0.99)
 
 
 def test_misuse_errors() -> None:

@@ -20,7 +20,10 @@ def ray_local() -> Iterator[None]:
     """One private local Ray for the whole session (two worker CPUs)."""
     import ray
 
-    ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False)
+    from service.scheduler import LOCAL_NODE_IP
+
+    ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False,
+             _node_ip_address=LOCAL_NODE_IP)  # fmt: skip
     yield
     ray.shutdown()
 

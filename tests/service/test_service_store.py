@@ -15,7 +15,7 @@ from service.planner import PlannedJob, job_key
 from service.query import ReadOnlyError, run_query
 from service.store import BLOCKED, DONE, PENDING, RUNNING, Store, current_revision, make_engine
 
-HEAD = "0002"
+HEAD = "0003"
 TABLES = {"experiments", "jobs", "job_dependencies", "experiment_jobs", "agents", "calibrators",
           "evaluations", "ratios", "reports", "tracking_runs", "alembic_version"}  # fmt: skip
 
@@ -183,3 +183,17 @@ def test_migration_upgrades_an_old_database_with_data(db_url: str) -> None:
     downgrade(store.engine, "0001")  # and the downgrade path works too
     assert current_revision(store.engine) == "0001"
     assert run_query(db_url, "SELECT name FROM experiments")["name"].tolist() == ["old"]
+
+
+def test_migrations_match_the_models(db_url: str) -> None:
+    """`alembic check`: the migrated schema is exactly what the SQLAlchemy models declare."""
+    from alembic.autogenerate import compare_metadata
+    from alembic.runtime.migration import MigrationContext
+
+    import service.sweep_models  # noqa: F401 — registers its tables on Base.metadata
+    from service.models import Base
+
+    store = Store(db_url)
+    with store.engine.connect() as conn:
+        diff = compare_metadata(MigrationContext.configure(conn), Base.metadata)
+    assert diff == []

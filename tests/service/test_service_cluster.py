@@ -1,0 +1,174 @@
+"""Distribution: a real two-node Ray cluster on loopback (`ray start --head` + `ray start
+--address`), an experiment submitted with `ccalib submit`, jobs spread over both nodes.
+
+The two nodes get their own loopback addresses (127.0.0.2 and 127.0.0.3): Ray would turn
+127.0.0.1 into the host's routed address, and all traffic here stays on loopback."""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+import urllib.error
+import urllib.request
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+import yaml
+from tiny_spec import TINY_SPEC
+
+from service.store import Store, sqlite_url
+
+ROOT = Path(__file__).resolve().parents[2]
+RAY = str(Path(sys.executable).parent / "ray")
+HEAD_IP, WORKER_IP = "127.0.0.2", "127.0.0.3"
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _node_ports() -> list[str]:
+    """Free ports for a node's agents, so nodes (and other local Rays) never collide."""
+    names = ["dashboard-agent-listen-port", "dashboard-agent-grpc-port", "metrics-export-port",
+             "runtime-env-agent-port"]  # fmt: skip
+    return [f"--{name}={_free_port()}" for name in names]
+
+
+def _stop(proc: subprocess.Popen[bytes]) -> None:
+    """Stop a `ray start --block` and everything it started (its own process group)."""
+    with contextlib.suppress(ProcessLookupError):
+        os.killpg(proc.pid, signal.SIGTERM)
+    try:
+        proc.wait(timeout=20)
+    except subprocess.TimeoutExpired:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=10)
+
+
+@pytest.fixture
+def two_node_cluster(tmp_path: Path) -> Iterator[tuple[str, str]]:
+    gcs, dashboard = _free_port(), _free_port()
+    # a node with ccalib installed: the job's `ccalib run` entrypoint is on its PATH
+    path = f"{Path(sys.executable).parent}{os.pathsep}{os.environ.get('PATH', '')}"
+    env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0", "PATH": path}
+    env.pop("RAY_ADDRESS", None)
+    logs = tmp_path / "ray-logs"
+    logs.mkdir()
+    files = contextlib.ExitStack()
+    common = {"env": env, "start_new_session": True, "stdin": subprocess.DEVNULL}
+    head = subprocess.Popen(
+        [RAY, "start", "--head", f"--port={gcs}", "--num-cpus=1", "--include-dashboard=true",
+         "--dashboard-host=127.0.0.1", f"--dashboard-port={dashboard}",
+         f"--ray-client-server-port={_free_port()}", f"--node-ip-address={HEAD_IP}", "--block", *_node_ports()],
+        stdout=files.enter_context(open(logs / "head.out", "wb")),  # noqa: SIM115
+        stderr=subprocess.STDOUT, **common,
+    )  # fmt: skip
+    procs = [head]
+    try:
+        address = f"{HEAD_IP}:{gcs}"
+        api = f"http://127.0.0.1:{dashboard}"
+        _wait_for_dashboard(api, head)
+        worker = subprocess.Popen(
+            [RAY, "start", f"--address={address}", "--num-cpus=1", f"--node-ip-address={WORKER_IP}",
+             "--block", *_node_ports()],
+            stdout=files.enter_context(open(logs / "worker.out", "wb")),  # noqa: SIM115
+            stderr=subprocess.STDOUT, **common,
+        )  # fmt: skip
+        procs.append(worker)
+        _wait_for_nodes(api, 2)
+        yield address, api
+    finally:
+        for proc in reversed(procs):
+            _stop(proc)
+        files.close()
+        current = Path("/tmp/ray/ray_current_cluster")  # left by `ray start`: not ours to keep
+        with contextlib.suppress(OSError):
+            if current.read_text().strip() == f"{HEAD_IP}:{gcs}":
+                current.unlink()
+
+
+def _wait_for_dashboard(api: str, head: subprocess.Popen[bytes], timeout: float = 120) -> None:
+
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        assert head.poll() is None, "ray start --head exited"
+        try:
+            with urllib.request.urlopen(f"{api}/api/version", timeout=2):
+                return
+        except urllib.error.HTTPError:
+            return  # it answered (token authentication says 401 without a token)
+        except OSError:
+            pass
+        time.sleep(0.5)
+    raise TimeoutError("the Ray dashboard did not come up")
+
+
+def _wait_for_nodes(api: str, n: int, timeout: float = 120) -> None:
+    import json
+
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        proc = subprocess.run([RAY, "list", "nodes", "--address", api, "--format", "json"],
+                              capture_output=True, text=True, timeout=60)  # fmt: skip
+        with contextlib.suppress(ValueError):
+            nodes = json.loads(proc.stdout)
+            if sum(1 for x in nodes if x.get("state") == "ALIVE") >= n:
+                return
+        time.sleep(1)
+    raise TimeoutError(f"{n} Ray nodes did not come up")
+
+
+def test_submit_to_a_two_node_cluster_uses_both_nodes(
+    two_node_cluster: tuple[str, str], tmp_path: Path
+) -> None:
+    from ray.job_submission import JobStatus, JobSubmissionClient
+
+    _, api = two_node_cluster
+    spec = {**TINY_SPEC, "name": "tiny-cluster"}
+    spec_path = tmp_path / "tiny-cluster.yaml"
+    spec_path.write_text(yaml.safe_dump(spec))
+    workspace = tmp_path / "ws"
+    proc = subprocess.run(
+        [sys.executable, "-m", "service.cli", "submit", str(spec_path), "--address", api,
+         "--workspace", str(workspace), "--working-dir", str(tmp_path)],
+        capture_output=True, text=True, timeout=120, cwd=ROOT,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    job_id = proc.stdout.split("submitted Ray job ")[1].split()[0]
+    assert f"ray job logs --follow {job_id}" in proc.stdout
+    client = JobSubmissionClient(api)
+    deadline = time.monotonic() + 400
+    status = client.get_job_status(job_id)
+    while status not in (JobStatus.SUCCEEDED, JobStatus.FAILED, JobStatus.STOPPED):
+        assert time.monotonic() < deadline, client.get_job_logs(job_id)
+        time.sleep(1)
+        status = client.get_job_status(job_id)
+    logs = client.get_job_logs(job_id)
+    assert status == JobStatus.SUCCEEDED, logs
+    assert "ran 12 jobs" in logs and "report:" in logs
+    store = Store(sqlite_url(workspace / "results.db"))
+    jobs = store.jobs()
+    assert len(jobs) == 12 and {j.status for j in jobs} == {"done"}
+    # the two concurrently trained agents ran on different nodes: both nodes did work
+    assert len({j.node_id for j in jobs}) == 2
+    assert len({j.node_id for j in jobs if j.kind == "train"}) == 2
+
+
+def test_submit_refuses_a_bad_spec_before_contacting_the_cluster(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(yaml.safe_dump({**TINY_SPEC, "env": "Pong-v5"}))
+    proc = subprocess.run(
+        [sys.executable, "-m", "service.cli", "submit", str(bad), "--address",
+         "http://127.0.0.1:9", "--working-dir", str(tmp_path)],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert proc.returncode == 2 and "env" in proc.stderr
