@@ -11,7 +11,13 @@ import subprocess
 import sys
 import time
 
-BENCHMARKS = ["bench_stats", "bench_calibration", "bench_evaluation", "bench_training"]
+BENCHMARKS = [
+    "bench_stats",
+    "bench_calibration",
+    "bench_evaluation",
+    "bench_training",
+    "bench_scheduler",
+]
 
 
 def main() -> int:

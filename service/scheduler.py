@@ -50,6 +50,11 @@ class RunSummary:
     executed: dict[str, int] = field(default_factory=dict)
     failed: list[tuple[str, str]] = field(default_factory=list)
     seconds: float = 0.0
+    waiting_seconds: float = 0.0  # in ray.wait: the rest of `seconds` is the driver's own work
+
+    @property
+    def driver_seconds(self) -> float:
+        return self.seconds - self.waiting_seconds
 
     @property
     def complete(self) -> bool:
@@ -190,9 +195,11 @@ class Driver:
                 self._progress(summary, exp_id, in_flight)
                 if not in_flight:
                     break
+                waited = time.monotonic()
                 done, _ = ray.wait(
                     list(in_flight), num_returns=1, timeout=min(5.0, self.lease_s / 4)
                 )
+                summary.waiting_seconds += time.monotonic() - waited
                 for ref in done:
                     job = in_flight.pop(ref)
                     self._collect(spec, exp_id, job, ref, summary)

@@ -196,8 +196,26 @@ class Tracker:
         }
         self._metrics(run, {**numeric, "fit_seconds": [(0, cal.fit_seconds)]})
         self.client.log_artifacts(run, str(self.art.path(cal.artefact_uri)), "calibrator")
+        self._log_policy(run, cal)
         self._finish(exp_id, key, run)
         return run
+
+    def _log_policy(self, run: str, cal: Calibrator) -> None:
+        """The calibrated policy as a deployable pyfunc model (service.pyfunc)."""
+        from ccalib.envs import make_env
+        from service.pyfunc import log_calibrated_policy
+
+        with self.store.session() as s:
+            agent = s.get(Agent, cal.agent_key)
+            assert agent is not None
+        env = make_env(agent.env)
+        example = np.stack([env.reset(seed=i)[0] for i in range(4)]).astype(np.float32)
+        env.close()
+        info = {"env": agent.env, "algo": agent.algo, "method": cal.method, "params": cal.params}
+        log_calibrated_policy(
+            self.client, run, self.art.path(agent.model_uri), self.art.path(cal.artefact_uri),
+            info, example,
+        )  # fmt: skip
 
     def _log_evaluate(
         self,

@@ -3,6 +3,7 @@ in CI) and a real MLflow store, in a temporary workspace."""
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -30,7 +31,7 @@ def first_run(request: pytest.FixtureRequest, tiny_run: dict[str, Any]) -> dict[
     return {"workspace": ws, "store": store, "tracker": tracker, "summary": summary}
 
 
-def test_tiny_experiment_end_to_end(first_run: dict[str, Any]) -> None:
+def test_tiny_experiment_end_to_end(first_run: dict[str, Any], tmp_path: Path) -> None:
     ws, store, tracker = first_run["workspace"], first_run["store"], first_run["tracker"]
     spec = parse_spec(TINY_SPEC)
     first = first_run["summary"]
@@ -78,6 +79,25 @@ def test_tiny_experiment_end_to_end(first_run: dict[str, Any]) -> None:
     assert "nominal_return" in agent_run.data.metrics
     assert agent_run.data.params["hp.learning_rate"] == "0.0003"
     assert [a.path for a in client.list_artifacts(agent_run.info.run_id)] == ["model"]
+    # the calibrated policy is a deployable pyfunc model: predict = argmax(Q - delta)
+    import mlflow.pyfunc
+
+    from ccalib.agents import TrainedAgent
+    from workers.tasks import calibrator_from_files
+
+    cal_run = by_kind["calibrate"][0]
+    local = client.download_artifacts(cal_run.info.run_id, "policy", str(tmp_path))
+    policy = mlflow.pyfunc.load_model(local)
+    cal_job = jobs[cal_run.data.tags["ccalib.job_key"]]
+    agent_job = jobs[cal_job.payload["agent"]]
+    art = ws.artefacts()
+    agent = TrainedAgent.from_bytes(art.read(f"models/{agent_job.key}.zip"), "CartPole-v1", "dqn")
+    cal = calibrator_from_files(cal_job.payload["method"], cal_job.payload["params"],
+                                art.read_dir(f"calibrators/{cal_job.key}"))  # fmt: skip
+    obs = np.random.default_rng(0).normal(0, 0.5, (64, 4)).astype(np.float32)
+    expected = np.argmax(agent.q_fn()(obs) - cal.offsets(obs), axis=1)
+    np.testing.assert_array_equal(policy.predict(obs), expected)
+
     history = client.get_metric_history(by_kind["evaluate"][0].info.run_id, "mean_return")
     assert sorted(m.step for m in history) == [0, 1]
 

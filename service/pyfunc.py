@@ -1,0 +1,74 @@
+"""The calibrated policy (agent + calibrator) as an MLflow pyfunc model.
+
+``mlflow.pyfunc.load_model(uri).predict(obs)`` maps a (B, obs_dim) batch of observations to
+(B,) calibrated greedy actions, argmax_a Q(s, a) - delta(s, a) (thesis §4.6.2, step 5).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import mlflow.pyfunc
+import numpy as np
+
+REQUIREMENTS = ["torch", "stable-baselines3", "gymnasium", "numpy", "scipy", "scikit-learn"]
+
+
+class CalibratedPolicy(mlflow.pyfunc.PythonModel):
+    """Artefacts: ``agent`` (SB3 zip), ``calibrator`` (npz + json directory), ``policy`` (json)."""
+
+    def load_context(self, context: Any) -> None:
+        from ccalib.agents import TrainedAgent
+        from workers.tasks import calibrator_from_files
+
+        info = json.loads(Path(context.artifacts["policy"]).read_text())
+        agent = TrainedAgent.from_bytes(
+            Path(context.artifacts["agent"]).read_bytes(), info["env"], info["algo"]
+        )
+        folder = Path(context.artifacts["calibrator"])
+        files = {p.name: p.read_bytes() for p in folder.iterdir() if p.is_file()}
+        self.q_fn = agent.q_fn()
+        self.calibrator = calibrator_from_files(info["method"], info["params"], files)
+
+    def predict(self, context: Any, model_input: Any, params: dict[str, Any] | None = None) -> Any:
+        obs = np.asarray(model_input, dtype=np.float32)
+        if obs.ndim == 1:
+            obs = obs[None, :]
+        lower_bound = self.q_fn(obs) - self.calibrator.offsets(obs)
+        return np.argmax(lower_bound, axis=1).astype(np.int64)
+
+
+def log_calibrated_policy(
+    client: Any,
+    run_id: str,
+    agent_zip: Path,
+    calibrator_dir: Path,
+    info: dict[str, Any],
+    example: np.ndarray,
+) -> None:
+    """Save the policy as a pyfunc model and log it as artefact ``policy`` of run ``run_id``
+    (loadable as ``runs:/<run_id>/policy``). Uses the given client only: no global MLflow
+    state (``mlflow.set_tracking_uri`` would leak into the environment)."""
+    import tempfile
+
+    from mlflow.models import infer_signature
+
+    with tempfile.TemporaryDirectory() as d:
+        policy = Path(d) / "policy.json"
+        policy.write_text(json.dumps(info))
+        artifacts = {"agent": str(agent_zip), "calibrator": str(calibrator_dir),
+                     "policy": str(policy)}  # fmt: skip
+        loaded = CalibratedPolicy()  # to compute the signature; the saved one stays empty
+        loaded.load_context(type("Context", (), {"artifacts": artifacts})())
+        signature = infer_signature(example, loaded.predict(None, example))
+        target = Path(d) / "policy"
+        mlflow.pyfunc.save_model(
+            path=str(target),
+            python_model=CalibratedPolicy(),
+            artifacts=artifacts,
+            signature=signature,
+            pip_requirements=REQUIREMENTS,
+        )
+        client.log_artifacts(run_id, str(target), "policy")
