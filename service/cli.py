@@ -93,7 +93,7 @@ def _execute(spec, ws, ray_address: str | None, num_cpus: int | None, progress: 
     with ProgressDisplay(out, enabled=progress) as display:
         driver = Driver(store, ws.artefacts(), tracker, on_progress=display.update)
         summary = driver.run(spec)
-    rep = build_report(store, spec.name)
+    rep = build_report(store, spec.name, ws.artefacts())
     folder = write_report(store, rep, ws.reports, tracker)
     print_report(rep)
     for kind, key, error in job_failures(store, summary.experiment_id):
@@ -127,6 +127,16 @@ def print_report(rep) -> None:  # noqa: ANN001
     out.print(table)
     kept = rep.agents[rep.agents["kept"]]
     out.print(f"seeds kept: {len(kept)} of {len(rep.agents)} ({', '.join(map(str, kept['seed']))})")
+
+
+def comparison_table(df) -> Table:  # noqa: ANN001
+    table = Table(title="headline IQM improvement ratio, side by side")
+    for col in ("experiment", "env", "physics", "algo", "method", "IQM ratio", "95 % CI", "seeds"):
+        table.add_column(col, justify="right")
+    for r in df.itertuples():
+        table.add_row(r.experiment, r.env, r.physics, r.algo, r.method, f"{r.iqm:.3f}",
+                      f"{r.ci_lo:.3f} – {r.ci_hi:.3f}", str(r.n_seeds))  # fmt: skip
+    return table
 
 
 @app.command()
@@ -260,19 +270,25 @@ def report(
     out_dir: Annotated[Path | None, typer.Option("--out", help="Report folder")] = None,
 ) -> None:
     """Print an experiment's report and write it (Markdown, CSV, figures) and log it to MLflow."""
-    from service.report import build_report, write_report
+    from service.report import build_report, write_comparison, write_report
 
     ws = _workspace(workspace, db, mlflow)
     store = ws.store()
+    for name in experiments:  # every name is checked before anything is written
+        if store.experiment(name) is None:
+            raise _fail(f"no experiment named {name!r} in {ws.db_url}", 2)
     tracker = ws.tracker(store)
+    reports = []
     for name in experiments:
-        try:
-            rep = build_report(store, name)
-        except KeyError as exc:
-            raise _fail(str(exc.args[0]), 2) from None
+        rep = build_report(store, name, ws.artefacts())
         folder = write_report(store, rep, out_dir or ws.reports, tracker)
         print_report(rep)
         out.print(f"report: {folder / 'report.md'}", markup=False)
+        reports.append(rep)
+    if len(reports) > 1:
+        table, path = write_comparison(reports, out_dir or ws.reports)
+        out.print(comparison_table(table))
+        out.print(f"comparison: {path}", markup=False)
 
 
 @app.command()

@@ -15,7 +15,7 @@ import numpy as np
 import pandas as pd
 from sqlalchemy import select
 
-from service.models import Agent, Evaluation, ExperimentJob, Job, Ratio, Report
+from service.models import Agent, Calibrator, Evaluation, ExperimentJob, Job, Ratio, Report
 from service.spec import ExperimentSpec
 from service.store import Store, utcnow
 
@@ -28,19 +28,22 @@ class ExperimentReport:
     summary: pd.DataFrame  # ccalib.stats.summarise output
     agents: pd.DataFrame  # one row per trained agent: seed, algo, nominal_return, kept
     evaluations: pd.DataFrame  # mean return per (agent, policy, shift value)
+    improvement: pd.DataFrame  # probability of improvement per (algo, method), overall
+    coverage: dict[tuple[str, str], dict[str, np.ndarray]]  # (algo, method) -> per-cell arrays
     folder: Path | None = None
 
     def headline(self) -> dict[str, dict[str, Any]]:
+        """Per "algo/method": the headline IQM ratio, its CI, seeds, P(improvement) and CI."""
         overall = self.summary[self.summary["scope"] == "overall"]
-        return {
-            f"{r.algo}/{r.method}": {
-                "iqm": r.iqm,
-                "ci_lo": r.ci_lo,
-                "ci_hi": r.ci_hi,
-                "n_seeds": int(r.n_seeds),
-            }
-            for r in overall.itertuples()
-        }
+        poi = {(r.algo, r.method): r for r in self.improvement.itertuples()}
+        out: dict[str, dict[str, Any]] = {}
+        for r in overall.itertuples():
+            row = {"iqm": r.iqm, "ci_lo": r.ci_lo, "ci_hi": r.ci_hi, "n_seeds": int(r.n_seeds)}
+            if (r.algo, r.method) in poi:
+                p = poi[(r.algo, r.method)]
+                row |= {"p_improvement": p.p, "p_lo": p.p_lo, "p_hi": p.p_hi}
+            out[f"{r.algo}/{r.method}"] = row
+        return out
 
 
 def ratios_frame(store: Store, experiment_id: int) -> pd.DataFrame:
@@ -128,7 +131,59 @@ def evaluations_frame(store: Store, experiment_id: int) -> pd.DataFrame:
     )
 
 
-def build_report(store: Store, name: str) -> ExperimentReport:
+def improvement_frame(ratios: pd.DataFrame, reps: int, level: float, seed: int) -> pd.DataFrame:
+    """Probability that calibration improves the mean return (paired over seeds), overall."""
+    from ccalib.stats import probability_of_improvement
+
+    rows = []
+    usable = ratios[~ratios["below_r_min"].astype(bool)] if len(ratios) else ratios
+    for (algo, method), g in usable.groupby(["algo", "method"], sort=True):
+        mu_c = g.pivot(index="seed", columns="shift_value", values="mu_calibrated").dropna()
+        mu_u = g.pivot(index="seed", columns="shift_value", values="mu_uncalibrated").loc[
+            mu_c.index
+        ]
+        if mu_c.empty:
+            continue
+        poi = probability_of_improvement(
+            mu_c.to_numpy(), mu_u.to_numpy(), reps=reps, level=level, seed=seed
+        )
+        rows.append({"algo": algo, "method": method, "p": float(poi.overall),
+                     "p_lo": float(poi.overall_lo), "p_hi": float(poi.overall_hi)})  # fmt: skip
+    return pd.DataFrame(rows, columns=["algo", "method", "p", "p_lo", "p_hi"])
+
+
+def coverage_arrays(
+    store: Store, experiment_id: int, artefacts: Any
+) -> dict[tuple[str, str], dict[str, np.ndarray]]:
+    """Per-cell coverage of every kept agent's calibrators, pooled per (algo, method)."""
+    out: dict[tuple[str, str], list[dict[str, np.ndarray]]] = {}
+    with store.session() as s:
+        links = {
+            link.job_key: link
+            for link in s.scalars(
+                select(ExperimentJob).where(ExperimentJob.experiment_id == experiment_id)
+            )
+        }
+        keys = [k for k, v in links.items() if not v.skipped]
+        q = select(Calibrator, Agent).join(Agent, Agent.job_key == Calibrator.agent_key)
+        for cal, agent in s.execute(q.where(Calibrator.job_key.in_(keys))):
+            path = artefacts.path(f"coverage/{cal.job_key}.npz")
+            if not path.exists():
+                continue
+            with np.load(path) as z:
+                arrays = {k: z[k] for k in z.files}
+            if arrays.get("cell_visits") is not None and arrays["cell_visits"].size:
+                arrays["alpha"] = np.asarray(cal.params.get("alpha", np.nan))
+                out.setdefault((agent.algo, links[cal.job_key].label or cal.method), []).append(
+                    arrays
+                )
+    return {
+        key: {k: np.concatenate([np.atleast_1d(a[k]) for a in items]) for k in items[0]}
+        for key, items in out.items()
+    }
+
+
+def build_report(store: Store, name: str, artefacts: Any = None) -> ExperimentReport:
     """Compute the report of experiment ``name`` from the store (no files written)."""
     from ccalib.stats import summarise
 
@@ -153,8 +208,9 @@ def build_report(store: Store, name: str) -> ExperimentReport:
             ]
         )
     else:
-        r = spec.report
-        summary = summarise(usable, reps=r.reps, level=r.level, seed=r.seed)
+        summary = summarise(
+            usable, reps=spec.report.reps, level=spec.report.level, seed=spec.report.seed
+        )
     return ExperimentReport(
         name,
         spec,
@@ -162,6 +218,8 @@ def build_report(store: Store, name: str) -> ExperimentReport:
         summary,
         agents_frame(store, exp.id, spec.threshold()),
         evaluations_frame(store, exp.id),
+        improvement_frame(ratios, spec.report.reps, spec.report.level, spec.report.seed),
+        coverage_arrays(store, exp.id, artefacts) if artefacts is not None else {},
     )
 
 
@@ -191,14 +249,23 @@ def markdown(rep: ExperimentReport, figures: list[str]) -> str:
         "",
         "## Headline (mean over the shift grid of the per-shift IQM)",
         "",
-        "| algo | method | IQM ratio | 95 % CI | seeds |",
-        "|---|---|---|---|---|",
+        "| algo | method | IQM ratio | 95 % CI | seeds | P(improvement) |",
+        "|---|---|---|---|---|---|",
     ]
-    overall = rep.summary[rep.summary["scope"] == "overall"]
-    for r in overall.itertuples():
+    for key, h in rep.headline().items():
+        algo, method = key.split("/", 1)
+        poi = "—"
+        if "p_improvement" in h:
+            poi = f"{h['p_improvement']:.2f} ({h['p_lo']:.2f} – {h['p_hi']:.2f})"
         lines.append(
-            f"| {r.algo} | {r.method} | {_fmt(r.iqm)} | {_fmt(r.ci_lo)} – {_fmt(r.ci_hi)} | {r.n_seeds} |"
+            f"| {algo} | {method} | {_fmt(h['iqm'])} | {_fmt(h['ci_lo'])} – {_fmt(h['ci_hi'])} "
+            f"| {h['n_seeds']} | {poi} |"
         )
+    lines += [
+        "",
+        "P(improvement): the share of seeds whose mean return calibration improves, averaged "
+        "over the shift grid (ties count half), with its bootstrap CI.",
+    ]
     lines += ["", "## Per shift value", ""]
     per = rep.summary[rep.summary["scope"] == "shift"]
     for (algo, method), g in per.groupby(["algo", "method"], sort=True):
@@ -229,6 +296,17 @@ def markdown(rep: ExperimentReport, figures: list[str]) -> str:
             for (algo, method), r in diag.iterrows():
                 lines.append(f"| {algo} | {method} | {r.action_change:.3f} | {r.fallback:.3f} |")
             lines.append("")
+    if rep.coverage:
+        lines += ["## Coverage on fresh nominal transitions (thesis §5.2.6)", "",
+                  "| algo | method | alpha | mean coverage | target 1 - alpha | cells |",
+                  "|---|---|---|---|---|---|"]  # fmt: skip
+        for (algo, method), c in sorted(rep.coverage.items()):
+            alpha = float(np.nanmean(c["alpha"]))
+            w = c["cell_visits"].astype(float)
+            mean = float(np.sum(w * c["cell_coverage"]) / np.sum(w))
+            lines.append(f"| {algo} | {method} | {alpha:g} | {mean:.3f} | {1 - alpha:.3f} | "
+                         f"{c['cell_visits'].size} |")  # fmt: skip
+        lines.append("")
     for fig in figures:
         lines += [f"![{Path(fig).stem}]({fig})", ""]
     return "\n".join(lines) + "\n"
@@ -260,6 +338,23 @@ def figures(rep: ExperimentReport, folder: Path) -> list[str]:
             param=param,
             nominal=nominal,
             title=f"{rep.spec.env} {algo}: IQM improvement ratio over seeds",
+            path=[folder / f"{stem}.png", folder / f"{stem}.svg"],
+        )
+        plt.close(fig)
+        names.append(f"{stem}.png")
+    for (algo, method), c in sorted(rep.coverage.items()):
+        calibrated = c["cell_n_calib"][~c["cell_fallback"].astype(bool)]
+        n_calib = int(np.median(calibrated)) if calibrated.size else 0
+        if n_calib < 1:
+            continue
+        stem = f"coverage-{algo}-{method}"
+        fig = plots.coverage_histogram(
+            c["cell_coverage"],
+            n_calib=n_calib,
+            alpha=float(np.nanmean(c["alpha"])),
+            weights=c["cell_visits"],
+            fallback=c["cell_fallback"].astype(bool),
+            title=f"{rep.spec.env} {algo} {method}: per-cell coverage (median n = {n_calib})",
             path=[folder / f"{stem}.png", folder / f"{stem}.svg"],
         )
         plt.close(fig)
@@ -314,3 +409,38 @@ def job_failures(store: Store, experiment_id: int) -> list[tuple[str, str, str]]
             select(Job).where(Job.key.in_(keys), Job.status.in_(["failed", "blocked"]))
         )
         return [(j.kind, j.key, j.error or "") for j in rows]
+
+
+def comparison_frame(reports: list[ExperimentReport]) -> pd.DataFrame:
+    """One row per (experiment, algo, method): the headline and its CI, side by side."""
+    rows = []
+    for rep in reports:
+        for key, h in rep.headline().items():
+            algo, method = key.split("/", 1)
+            rows.append({"experiment": rep.name, "env": rep.spec.env, "physics": rep.spec.physics,
+                         "algo": algo, "method": method, **h})  # fmt: skip
+    cols = ["experiment", "env", "physics", "algo", "method", "iqm", "ci_lo", "ci_hi", "n_seeds"]
+    df = pd.DataFrame(rows)
+    return (
+        df[cols + [c for c in df.columns if c not in cols]]
+        if len(df)
+        else pd.DataFrame(columns=cols)
+    )
+
+
+def write_comparison(
+    reports: list[ExperimentReport], reports_dir: Path
+) -> tuple[pd.DataFrame, Path]:
+    """``ccalib report A B``: the experiments' headlines in one Markdown table and CSV."""
+    df = comparison_frame(reports)
+    folder = Path(reports_dir) / ("compare-" + "-vs-".join(r.name for r in reports))
+    folder.mkdir(parents=True, exist_ok=True)
+    df.to_csv(folder / "comparison.csv", index=False)
+    lines = [f"# {' vs '.join(r.name for r in reports)}", "",
+             "| experiment | env | physics | algo | method | IQM ratio | 95 % CI | seeds |",
+             "|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    for r in df.itertuples():
+        lines.append(f"| {r.experiment} | {r.env} | {r.physics} | {r.algo} | {r.method} | "
+                     f"{_fmt(r.iqm)} | {_fmt(r.ci_lo)} – {_fmt(r.ci_hi)} | {r.n_seeds} |")  # fmt: skip
+    (folder / "comparison.md").write_text("\n".join(lines) + "\n")
+    return df, folder / "comparison.md"

@@ -17,7 +17,7 @@ from sqlalchemy import select
 from service.artefacts import ArtefactStore
 from service.models import Agent, Calibrator, Evaluation, ExperimentJob, Job, Ratio
 from service.store import DONE, RUNNING, Store, upsert, utcnow
-from workers.tasks import returns_to_npz
+from workers.tasks import arrays_to_npz
 
 
 def _finish(s: Any, key: str, result: dict[str, Any]) -> bool:
@@ -64,6 +64,8 @@ def record_train(store: Store, art: ArtefactStore, job: Job, result: dict[str, A
 def record_calibrate(store: Store, art: ArtefactStore, job: Job, result: dict[str, Any]) -> bool:
     p = job.payload
     path = art.write_dir(f"calibrators/{job.key}", result["files"])
+    if "coverage" in result:
+        art.write(f"coverage/{job.key}.npz", arrays_to_npz(result["coverage"]))
     with store.session() as s:
         if not _finish(s, job.key, result):
             return False
@@ -89,7 +91,7 @@ def record_calibrate(store: Store, art: ArtefactStore, job: Job, result: dict[st
 
 def record_evaluate(store: Store, art: ArtefactStore, job: Job, result: dict[str, Any]) -> bool:
     p = job.payload
-    path = art.write(f"returns/{job.key}.npz", returns_to_npz(result))
+    path = art.write(f"returns/{job.key}.npz", arrays_to_npz(result))
     returns = np.asarray(result["returns"], dtype=float)
     rows = [
         {

@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 NOMINAL_SEED_OFFSET = 1_000_003  # nominal screening episodes never share seeds with evaluation
+COVERAGE_SEED_OFFSET = 2_000_003  # fresh transitions for the coverage check
 
 
 def _one_thread() -> None:
@@ -106,7 +107,7 @@ def run_train(payload: dict[str, Any]) -> dict[str, Any]:
 
 def run_calibrate(payload: dict[str, Any], model: dict[str, Any]) -> dict[str, Any]:
     """Observe the agent in the nominal env and fit one calibrator."""
-    from ccalib.calibration import collect_transitions
+    from ccalib.calibration import collect_transitions, coverage
 
     _one_thread()
     agent = _agent(model)
@@ -118,11 +119,28 @@ def run_calibrate(payload: dict[str, Any], model: dict[str, Any]) -> dict[str, A
     start = time.perf_counter()
     calibrator.fit(transitions, q_fn, payload["gamma"])
     fit_seconds = time.perf_counter() - start
+    # coverage on fresh nominal transitions (thesis §5.2.6): how often y >= Q - delta
+    fresh = collect_transitions(
+        q_fn, payload["env"], payload["transitions"], payload["seed"] + COVERAGE_SEED_OFFSET,
+        physics=payload["physics"],
+    )  # fmt: skip
+    report = coverage(calibrator, fresh, q_fn, payload["gamma"])
     return {
         "files": calibrator_to_files(calibrator),
-        "summary": calibrator.summary(),
+        "summary": {
+            **calibrator.summary(),
+            "coverage": report.overall,
+            "coverage_n": report.n,
+            "coverage_fallback_fraction": report.fallback_fraction,
+        },
         "fit_seconds": fit_seconds,
         "n_transitions": len(transitions),
+        "coverage": {
+            "cell_visits": report.cell_visits,
+            "cell_coverage": report.cell_coverage,
+            "cell_n_calib": report.cell_n_calib,
+            "cell_fallback": report.cell_fallback,
+        },
     }
 
 
@@ -156,7 +174,8 @@ def run_evaluate(
     }
 
 
-def returns_to_npz(result: dict[str, Any]) -> bytes:
+def arrays_to_npz(result: dict[str, Any]) -> bytes:
+    """Plain arrays as one compressed npz file's bytes."""
     buf = io.BytesIO()
     np.savez_compressed(buf, **{k: np.asarray(v) for k, v in result.items()})
     return buf.getvalue()

@@ -109,12 +109,52 @@ def test_tiny_experiment_end_to_end(first_run: dict[str, Any], tmp_path: Path) -
     assert len(client.search_runs([exp.experiment_id], max_results=100)) == len(runs)
 
     # the report: headline per method, files, a report run in MLflow
-    rep = build_report(store, "tiny")
+    rep = build_report(store, "tiny", ws.artefacts())
     headline = rep.headline()
     assert set(headline) == {"dqn/cc-disc", "dqn/cc-nn"}
+    assert all(
+        0.0 <= h["p_lo"] <= h["p_improvement"] <= h["p_hi"] <= 1.0 for h in headline.values()
+    )
+    # coverage on fresh nominal transitions, per cell for the grid calibrator
+    assert set(rep.coverage) == {("dqn", "cc-disc")}
+    cov = rep.coverage[("dqn", "cc-disc")]
+    assert (
+        cov["cell_visits"].sum() == 2 * 1000
+        and ((cov["cell_coverage"] >= 0) & (cov["cell_coverage"] <= 1)).all()
+    )
     folder = write_report(store, rep, ws.reports, tracker)
-    for name in ("report.md", "ratios.csv", "summary.csv", "robustness-dqn.png", "ratio-dqn.svg"):
+    for name in (
+        "report.md",
+        "ratios.csv",
+        "summary.csv",
+        "robustness-dqn.png",
+        "ratio-dqn.svg",
+        "coverage-dqn-cc-disc.png",
+    ):
         assert (folder / name).stat().st_size > 0
     assert "cc-disc" in (folder / "report.md").read_text()
     reports = client.search_runs([exp.experiment_id], "tags.`ccalib.kind` = 'report'")
     assert len(reports) == 1
+
+
+def test_report_cli_compares_experiments_and_rejects_unknown_names(
+    tiny_run: dict[str, Any], tmp_path: Path
+) -> None:
+    from typer.testing import CliRunner
+
+    from service.cli import app
+
+    ws = tiny_run["workspace"]
+    out = tmp_path / "reports"
+    runner = CliRunner()
+    result = runner.invoke(app, ["report", "tiny", "tiny", "-w", str(ws.root), "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    comparison = (out / "compare-tiny-vs-tiny" / "comparison.md").read_text()
+    assert comparison.count("| tiny | CartPole-v1 | consistent | dqn | cc-disc |") == 2
+    bad = runner.invoke(
+        app, ["report", "tiny", "nope", "-w", str(ws.root), "--out", str(tmp_path / "x")]
+    )
+    assert bad.exit_code == 2 and "no experiment named 'nope'" in bad.output
+    assert not (tmp_path / "x").exists()
+    ratios = runner.invoke(app, ["ratios", "tiny", "-w", str(ws.root), "--format", "json"])
+    assert ratios.exit_code == 0 and ratios.output.count('"seed"') == 8
