@@ -62,7 +62,9 @@ def plan(spec: ExperimentSpec) -> list[PlannedJob]:
                 "train",
                 {
                     "env": spec.env,
-                    "physics": spec.physics,
+                    # training runs in the nominal env, where both physics modes coincide: a
+                    # `physics: reference` experiment reuses the same agents
+                    "physics": "consistent",
                     "algo": algo,
                     "seed": seed,
                     "hparams": hparams,

@@ -124,3 +124,13 @@ def test_cli_rejects_unreadable_and_non_mapping_specs(tmp_path: Path) -> None:
     proc = _cli("run", str(bad), "-w", str(tmp_path / "ws"), cwd=tmp_path)
     assert proc.returncode == 2 and "mapping" in proc.stderr
     assert not (tmp_path / "ws").exists()
+
+
+def test_physics_mode_changes_calibration_and_evaluation_but_not_the_agents() -> None:
+    from service.planner import plan
+
+    consistent = {j.key: j for j in plan(parse_spec(TINY_SPEC))}
+    reference = {j.key: j for j in plan(parse_spec({**TINY_SPEC, "physics": "reference"}))}
+    train = {k for k, j in consistent.items() if j.kind == "train"}
+    assert train == {k for k, j in reference.items() if j.kind == "train"}
+    assert not (set(consistent) - train) & set(reference)  # everything else is new
