@@ -291,6 +291,21 @@ def report(
         out.print(f"comparison: {path}", markup=False)
 
 
+def _emit(df, fmt: str, title: str | None) -> None:  # noqa: ANN001
+    """A DataFrame on stdout as a table, CSV or JSON records."""
+    if fmt == "csv":
+        sys.stdout.write(df.to_csv(index=False))
+    elif fmt == "json":
+        sys.stdout.write(df.to_json(orient="records") + "\n")
+    else:
+        table = Table(title=title)
+        for col in df.columns:
+            table.add_column(str(col))
+        for row in df.itertuples(index=False):
+            table.add_row(*[f"{v:.4g}" if isinstance(v, float) else str(v) for v in row])
+        out.print(table)
+
+
 @app.command()
 def ratios(
     experiment: str,
@@ -308,18 +323,7 @@ def ratios(
     exp = store.experiment(experiment)
     if exp is None:
         raise _fail(f"no experiment named {experiment!r} in {ws.db_url}", 2)
-    df = ratios_frame(store, exp.id)
-    if fmt == "csv":
-        sys.stdout.write(df.to_csv(index=False))
-    elif fmt == "json":
-        sys.stdout.write(df.to_json(orient="records") + "\n")
-    else:
-        table = Table(title=f"{experiment}: per-seed improvement ratios")
-        for col in df.columns:
-            table.add_column(col)
-        for row in df.itertuples(index=False):
-            table.add_row(*[f"{v:.4g}" if isinstance(v, float) else str(v) for v in row])
-        out.print(table)
+    _emit(ratios_frame(store, exp.id), fmt, f"{experiment}: per-seed improvement ratios")
 
 
 @app.command()
@@ -339,17 +343,7 @@ def query(
         df = run_query(ws.db_url, sql)
     except ReadOnlyError as exc:
         raise _fail(str(exc), 2) from None
-    if fmt == "csv":
-        sys.stdout.write(df.to_csv(index=False))
-    elif fmt == "json":
-        sys.stdout.write(df.to_json(orient="records") + "\n")
-    else:
-        table = Table()
-        for col in df.columns:
-            table.add_column(str(col))
-        for row in df.itertuples(index=False):
-            table.add_row(*[str(v) for v in row])
-        out.print(table)
+    _emit(df, fmt, None)
 
 
 @app.command()

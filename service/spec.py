@@ -304,15 +304,19 @@ def parse_spec(data: Any, source: str = "spec") -> ExperimentSpec:
     return spec
 
 
-def load_spec(path: str | Path) -> ExperimentSpec:
-    """Read and validate a YAML spec file; raises :class:`SpecError`."""
+def read_yaml(path: str | Path) -> Any:
+    """The parsed YAML document at ``path``; raises :class:`SpecError` if unreadable."""
     path = Path(path)
     try:
         text = path.read_text()
     except OSError as exc:
         raise SpecError([("(file)", f"cannot read {path}: {exc.strerror}")], str(path)) from None
     try:
-        data = yaml.safe_load(text)
+        return yaml.safe_load(text)
     except yaml.YAMLError as exc:
         raise SpecError([("(yaml)", f"not valid YAML: {exc}")], str(path)) from None
-    return parse_spec(data, str(path))
+
+
+def load_spec(path: str | Path) -> ExperimentSpec:
+    """Read and validate a YAML spec file; raises :class:`SpecError`."""
+    return parse_spec(read_yaml(path), str(path))

@@ -50,7 +50,6 @@ from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
-import yaml
 from pydantic import Field, ValidationError, model_validator
 from ray import tune
 from sqlalchemy import select, update
@@ -69,6 +68,7 @@ from service.spec import (
     _Strict,
     canonical_json,
     parse_spec,
+    read_yaml,
 )
 from service.store import DONE, FAILED, Store, upsert, utcnow
 from service.sweep_models import Sweep, SweepTrial
@@ -319,16 +319,7 @@ def parse_sweep(data: Any, source: str = "sweep") -> SweepSpec:
 
 def load_sweep(path: str | Path) -> SweepSpec:
     """Read and validate a YAML sweep spec; raises :class:`SpecError`."""
-    path = Path(path)
-    try:
-        text = path.read_text()
-    except OSError as exc:
-        raise SpecError([("(file)", f"cannot read {path}: {exc.strerror}")], str(path)) from None
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise SpecError([("(yaml)", f"not valid YAML: {exc}")], str(path)) from None
-    return parse_sweep(data, str(path))
+    return parse_sweep(read_yaml(path), str(path))
 
 
 # --------------------------------------------------------------------------------------------
