@@ -32,7 +32,8 @@ class CalibratedPolicy(mlflow.pyfunc.PythonModel):
         self.q_fn = agent.q_fn()
         self.calibrator = calibrator_from_files(info["method"], info["params"], files)
 
-    def predict(self, context: Any, model_input: Any, params: dict[str, Any] | None = None) -> Any:
+    # no type hints here: MLflow reads them as an input schema and warns about Any
+    def predict(self, context, model_input, params=None):  # noqa: ANN001, ANN201
         obs = np.asarray(model_input, dtype=np.float32)
         if obs.ndim == 1:
             obs = obs[None, :]

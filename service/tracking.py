@@ -94,7 +94,14 @@ class Tracker:
         tags = {"ccalib.job_key": key, "ccalib.kind": kind, "ccalib.experiment": spec.name}
         if parent:
             tags["mlflow.parentRunId"] = parent
-        run = self.client.create_run(self.experiment_id(spec.name), run_name=name, tags=tags)
+        mlflow_exp = self.experiment_id(spec.name)
+        # a driver killed between creating this run and recording it in tracking_runs left a
+        # partial run behind: replace it, so every job has exactly one run
+        for stale in self.client.search_runs(
+            [mlflow_exp], filter_string=f"tags.`ccalib.job_key` = '{key}'"
+        ):
+            self.client.delete_run(stale.info.run_id)
+        run = self.client.create_run(mlflow_exp, run_name=name, tags=tags)
         items = [Param(k, v) for k, v in params.items()]
         for i in range(0, len(items), 100):
             self.client.log_batch(run.info.run_id, params=items[i : i + 100])

@@ -236,3 +236,29 @@ def test_queries_work_while_an_experiment_runs(ray_local: None, tmp_path: Path) 
     final = run_query(ws.db_url, "SELECT count(*) AS n FROM jobs WHERE status = 'done'")
     # the reader saw the run progress (monotonically) while the driver was writing
     assert answers == sorted(answers) and answers[0] < answers[-1] <= int(final["n"][0]) == 6
+
+
+def test_a_partial_mlflow_run_left_by_a_killed_driver_is_replaced(
+    tiny_run: dict[str, Any], tmp_path: Path
+) -> None:
+    """The driver died after creating a job's MLflow run but before recording it: on
+    catch-up the job gets exactly one (complete) run."""
+    from sqlalchemy import delete
+
+    from service.models import TrackingRun
+
+    ws = _copy_workspace(tiny_run["workspace"], tmp_path / "ws")
+    store = ws.store()
+    with store.session() as s:
+        train = s.scalars(select(Job).where(Job.kind == "train")).first()
+        s.execute(delete(TrackingRun))  # the copy's MLflow store is new and empty
+    tracker = ws.tracker(store)
+    spec = parse_spec(TINY_SPEC)
+    mlflow_exp = tracker.experiment_id(spec.name)
+    partial = tracker.client.create_run(mlflow_exp, tags={"ccalib.job_key": train.key})
+    exp = store.experiment("tiny")
+    assert tracker.log_job(exp.id, spec, train.key) is not None
+    runs = tracker.client.search_runs([mlflow_exp], f"tags.`ccalib.job_key` = '{train.key}'")
+    assert len(runs) == 1 and runs[0].info.run_id != partial.info.run_id
+    assert "nominal_return" in runs[0].data.metrics
+    assert tracker.log_job(exp.id, spec, train.key) is None  # tracked: never logged twice
