@@ -100,7 +100,7 @@ def _subprocess(mode: str, cfg: dict[str, Any], cpus: int = 1, track: bool = Fal
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--quick", action="store_true", help="2 seeds, 1 repeat (about 2 min)")
+    parser.add_argument("--quick", action="store_true", help="2 seeds, 1 repeat (about 1.5 min)")
     parser.add_argument("--child", choices=["naive", "service"], help=argparse.SUPPRESS)
     parser.add_argument("--cpus", type=int, default=1, help=argparse.SUPPRESS)
     parser.add_argument("--track", action="store_true", help=argparse.SUPPRESS)
@@ -112,8 +112,8 @@ def main() -> None:
         print(json.dumps(res))
         return
 
-    seeds, repeats = (2, 1) if args.quick else (4, 3)
-    cfg = spec(seeds, steps=2000, episodes=20)
+    seeds, steps, repeats = (2, 3000, 1) if args.quick else (4, 8000, 2)
+    cfg = spec(seeds, steps=steps, episodes=20)
     rows: dict[str, list[dict]] = {}
     for _ in range(repeats):  # interleaved, so machine noise spreads over all configurations
         for name, mode, cpus, track in (
@@ -130,7 +130,7 @@ def main() -> None:
         "# Scheduler benchmark",
         "",
         f"`python -m benchmarks.bench_scheduler{' --quick' if args.quick else ''}`: CartPole, "
-        f"{seeds} seeds x (train 2,000 steps, CC-DISC, 4 shift values x 20 episodes) = "
+        f"{seeds} seeds x (train {steps:,} steps, CC-DISC, 4 shift values x 20 episodes) = "
         f"{int(med['service, 1 worker']['jobs'])} jobs; median of {repeats}; each run in a fresh "
         "process (Ray start-up excluded from the wall time, store creation included).",
         "",
