@@ -15,11 +15,11 @@ RUN apt-get update \
  && rm -rf /var/lib/apt/lists/*
 
 WORKDIR /opt/ccalib
-# CPU torch first (a plain `torch` pulls a multi-GB CUDA build); pass
-# --build-arg TORCH_INDEX=https://download.pytorch.org/whl/cu124 for a GPU build
+# torch first, so its build is chosen here: pass --build-arg TORCH_PIP_ARGS="--index-url URL"
+# with PyTorch's wheel index of the build you want (its CPU-only index gives a small image)
 ARG TORCH_SPEC=torch==2.13.0
-ARG TORCH_INDEX=https://download.pytorch.org/whl/cpu
-RUN pip install --index-url "$TORCH_INDEX" "$TORCH_SPEC"
+ARG TORCH_PIP_ARGS=""
+RUN pip install $TORCH_PIP_ARGS "$TORCH_SPEC"
 
 COPY pyproject.toml README.md alembic.ini ./
 COPY ccalib ./ccalib

@@ -2,7 +2,8 @@
 PYTHON ?= python3
 VENV   ?= .venv
 BIN    := $(VENV)/bin
-# The CPU build of torch; pick another build with e.g. `make TORCH_SPEC="torch==2.13.0" TORCH_INDEX=--index-url=https://download.pytorch.org/whl/cu124`
+# torch first (this machine's CPU wheel); another build: `make TORCH_SPEC=... TORCH_INDEX="--index-url URL"`
+# with URL the PyTorch wheel index of that build (see PyTorch's install instructions)
 TORCH_SPEC  ?= torch==2.13.0
 TORCH_INDEX ?=
 SPEC ?= experiments/quickstart.yaml

@@ -7,6 +7,7 @@
 from __future__ import annotations
 
 import json
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -65,11 +66,14 @@ def log_calibrated_policy(
         loaded.load_context(type("Context", (), {"artifacts": artifacts})())
         signature = infer_signature(example, loaded.predict(None, example))
         target = Path(d) / "policy"
-        mlflow.pyfunc.save_model(
-            path=str(target),
-            python_model=CalibratedPolicy(),
-            artifacts=artifacts,
-            signature=signature,
-            pip_requirements=REQUIREMENTS,
-        )
+        with warnings.catch_warnings():
+            # the signature is given; MLflow still suggests an input example
+            warnings.filterwarnings("ignore", message=".*input example.*", category=UserWarning)
+            mlflow.pyfunc.save_model(
+                path=str(target),
+                python_model=CalibratedPolicy(),
+                artifacts=artifacts,
+                signature=signature,
+                pip_requirements=REQUIREMENTS,
+            )
         client.log_artifacts(run_id, str(target), "policy")
