@@ -203,10 +203,15 @@ class CCNN:
             index = self._indexes[g]
             if index is None or b == 0:
                 continue
-            dist, idx = index.query(self._features(z, a), self.k)
-            near = _neighbour_quantile(self.point_scores_[self._rows[g]][idx], self._rank)
-            far = dist.max(axis=1) > self.cutoffs_[g]
-            out[:, a] = np.where(far, self.fallback_, near)
+            feats = self._features(z, a)
+            if hasattr(index, "query_within"):  # stop searching at the cut-off: same result
+                dist, idx = index.query_within(feats, self.k, self.cutoffs_[g])
+            else:
+                dist, idx = index.query(feats, self.k)
+            far = dist.max(axis=1) > self.cutoffs_[g]  # inf (beyond the cut-off) is far too
+            if (~far).any():
+                scores = self.point_scores_[self._rows[g]][idx[~far]]
+                out[~far, a] = _neighbour_quantile(scores, self._rank)
             mask[:, a] = far
         return out, mask
 

@@ -70,7 +70,14 @@ class ScipyCKDTree:
         self.tree = cKDTree(np.asarray(points, dtype=np.float64))
 
     def query(self, q: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
-        dist, idx = self.tree.query(q, k=k, workers=1)
+        return self.query_within(q, k, np.inf)
+
+    def query_within(self, q: np.ndarray, k: int, radius: float) -> tuple[np.ndarray, np.ndarray]:
+        """Like :meth:`query`, searching only within ``radius`` (inclusive): a neighbour
+        beyond it comes back as distance inf (index n). The tree prunes the search there, so
+        queries far from the data (most of them under a distribution shift) are cheap."""
+        bound = np.nextafter(radius, np.inf) if np.isfinite(radius) else np.inf
+        dist, idx = self.tree.query(q, k=k, workers=1, distance_upper_bound=bound)
         if k == 1:  # scipy drops the neighbour axis for k = 1
             dist, idx = dist[:, None], idx[:, None]
         return dist, idx.astype(np.int64)
