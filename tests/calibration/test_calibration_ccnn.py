@@ -138,3 +138,23 @@ def test_misuse_errors() -> None:
     nn = CCNN(k=5).fit(t, q_fn, 0.99)
     with pytest.raises(ValueError, match="obs must have shape"):
         nn.offsets(np.zeros((2, 5)))
+
+
+def test_ckdtree_search_within_the_cutoff_agrees_with_a_full_search() -> None:
+    from ccalib.calibration.knn import ScipyCKDTree
+
+    rng = np.random.default_rng(9)
+    points = rng.standard_normal((500, 3))
+    queries = np.concatenate([rng.standard_normal((40, 3)), 4 + rng.standard_normal((40, 3))])
+    index = ScipyCKDTree(points)
+    full_d, full_i = index.query(queries, 10)
+    radius = float(np.quantile(full_d[:, -1], 0.5))
+    d, i = index.query_within(queries, 10, radius)
+    inside = full_d[:, -1] <= radius
+    np.testing.assert_array_equal(d[inside], full_d[inside])
+    np.testing.assert_array_equal(i[inside], full_i[inside])
+    assert np.isinf(d[~inside]).any(axis=1).all()  # beyond the radius: not all k found
+    # a k-th neighbour exactly at the radius counts as inside (the cut-off test is "> radius")
+    j = int(np.argmax(inside))
+    d_edge, _ = index.query_within(queries[j : j + 1], 10, float(full_d[j, -1]))
+    assert np.isfinite(d_edge).all()
