@@ -1,4 +1,7 @@
-"""The ``ccalib`` command line (DESIGN.md §3). Exit codes: 0 success, 2 invalid input, 1 failure."""
+"""ccalib: conformal calibration experiments on Ray, results in SQL and MLflow.
+
+Exit codes: 0 success, 2 invalid input (nothing written), 1 a runtime failure.
+"""
 
 from __future__ import annotations
 
