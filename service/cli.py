@@ -10,6 +10,7 @@ import shlex
 import subprocess
 import sys
 import time
+from enum import StrEnum
 from pathlib import Path
 from typing import Annotated
 
@@ -294,11 +295,17 @@ def report(
         out.print(f"comparison: {path}", markup=False)
 
 
-def _emit(df, fmt: str, title: str | None) -> None:  # noqa: ANN001
+class Format(StrEnum):
+    table = "table"
+    csv = "csv"
+    json = "json"
+
+
+def _emit(df, fmt: Format, title: str | None) -> None:  # noqa: ANN001
     """A DataFrame on stdout as a table, CSV or JSON records."""
-    if fmt == "csv":
+    if fmt is Format.csv:
         sys.stdout.write(df.to_csv(index=False))
-    elif fmt == "json":
+    elif fmt is Format.json:
         sys.stdout.write(df.to_json(orient="records") + "\n")
     else:
         table = Table(title=title)
@@ -312,15 +319,13 @@ def _emit(df, fmt: str, title: str | None) -> None:  # noqa: ANN001
 @app.command()
 def ratios(
     experiment: str,
-    fmt: Annotated[str, typer.Option("--format", help="table | csv | json")] = "table",
+    fmt: Annotated[Format, typer.Option("--format", help="Output format")] = Format.table,
     workspace: Workspace_ = None,
     db: Db = None,
 ) -> None:
     """The per-seed improvement ratios of an experiment."""
     from service.report import ratios_frame
 
-    if fmt not in ("table", "csv", "json"):
-        raise _fail(f"--format: unknown format {fmt!r}; allowed: table, csv, json", 2)
     ws = _workspace(workspace, db, None)
     store = ws.store()
     exp = store.experiment(experiment)
@@ -332,15 +337,13 @@ def ratios(
 @app.command()
 def query(
     sql: Annotated[str, typer.Argument(help="A read-only SQL statement")],
-    fmt: Annotated[str, typer.Option("--format", help="table | csv | json")] = "table",
+    fmt: Annotated[Format, typer.Option("--format", help="Output format")] = Format.table,
     workspace: Workspace_ = None,
     db: Db = None,
 ) -> None:
     """Run a read-only SQL query against the results database (writes are refused)."""
     from service.query import ReadOnlyError, run_query
 
-    if fmt not in ("table", "csv", "json"):
-        raise _fail(f"--format: unknown format {fmt!r}; allowed: table, csv, json", 2)
     ws = _workspace(workspace, db, None)
     try:
         df = run_query(ws.db_url, sql)
