@@ -219,7 +219,8 @@ class Driver:
         return summary
 
     def _ready(self, exp_id: int, limit: int, running: Any) -> list[Job]:
-        """Pending, needed jobs whose parents are all done; parents' kinds first."""
+        """Pending, needed jobs whose parents are all done; downstream kinds first, so an
+        agent's calibrations and evaluations finish (and report) before more agents train."""
         taken = {j.key for j in running}
         links = self.store.links(exp_id)
         pending = [
@@ -236,7 +237,7 @@ class Driver:
                 s.execute(select(Job.key, Job.status).where(Job.key.in_(all_parents))).all()
             )
         ready = [j for j in pending if all(status.get(p) == DONE for p in parents[j.key])]
-        ready.sort(key=lambda j: (KIND_ORDER[j.kind], j.created_at, j.key))
+        ready.sort(key=lambda j: (-KIND_ORDER[j.kind], j.created_at, j.key))
         return ready[:limit]
 
     def _collect(

@@ -197,3 +197,20 @@ def test_migrations_match_the_models(db_url: str) -> None:
     with store.engine.connect() as conn:
         diff = compare_metadata(MigrationContext.configure(conn), Base.metadata)
     assert diff == []
+
+
+def test_ready_jobs_run_downstream_first(db_url: str, tmp_path: Path) -> None:
+    """An agent's calibration and evaluation come before the next agent's training."""
+    from service.artefacts import ArtefactStore
+    from service.scheduler import Driver
+
+    store = Store(db_url)
+    exp = store.register_experiment("e", {}, "h")
+    first = _dag()
+    other = PlannedJob(job_key("train", {"seed": 1}), "train", {"seed": 1})
+    store.add_jobs(exp, [*first, other])
+    assert store.claim(first[0].key, "h:1", 60)
+    with store.session() as s:
+        s.get(Job, first[0].key).status = DONE
+    ready = Driver(store, ArtefactStore(tmp_path))._ready(exp, 10, [])
+    assert [j.key for j in ready] == [first[1].key, other.key]
