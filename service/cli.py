@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import os
 import shlex
+import signal
 import subprocess
 import sys
 import time
@@ -394,7 +395,15 @@ def ui(
     if ws.embedded_mlflow:
         cmd += ["--default-artifact-root", ws.mlflow_artifacts.as_uri()]
     out.print(f"MLflow UI on http://127.0.0.1:{port} (store {ws.mlflow_uri})", markup=False)
-    raise typer.Exit(subprocess.call(cmd))
+    server = subprocess.Popen(cmd)
+    # stopping `ccalib ui` (Ctrl-C or SIGTERM) stops the server it started
+    signal.signal(signal.SIGTERM, lambda *_: server.terminate())
+    try:
+        code = server.wait()
+    except KeyboardInterrupt:
+        server.terminate()
+        code = server.wait()
+    raise typer.Exit(code)
 
 
 @db_app.command("upgrade")

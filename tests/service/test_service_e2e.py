@@ -158,3 +158,43 @@ def test_report_cli_compares_experiments_and_rejects_unknown_names(
     assert not (tmp_path / "x").exists()
     ratios = runner.invoke(app, ["ratios", "tiny", "-w", str(ws.root), "--format", "json"])
     assert ratios.exit_code == 0 and ratios.output.count('"seed"') == 8
+
+
+def test_ccalib_ui_serves_the_store_on_loopback_and_stops_with_sigterm(
+    tiny_run: dict[str, Any],
+) -> None:
+    import json
+    import signal
+    import socket
+    import subprocess
+    import sys
+    import time
+    import urllib.request
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    ws = tiny_run["workspace"]
+    ui = subprocess.Popen(
+        [sys.executable, "-m", "service.cli", "ui", "-w", str(ws.root), "--port", str(port)],
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+    )  # fmt: skip
+    try:
+        deadline, names = time.monotonic() + 90, None
+        while time.monotonic() < deadline and names is None:
+            try:
+                req = urllib.request.Request(
+                    f"http://127.0.0.1:{port}/ajax-api/2.0/mlflow/experiments/search",
+                    data=b'{"max_results": 10}', headers={"Content-Type": "application/json"},
+                )  # fmt: skip
+                with urllib.request.urlopen(req, timeout=2) as r:
+                    names = {e["name"] for e in json.load(r)["experiments"]}
+            except OSError:
+                time.sleep(0.5)
+        assert names is not None and "tiny" in names
+    finally:
+        ui.send_signal(signal.SIGTERM)
+        assert ui.wait(timeout=60) is not None
+    time.sleep(1)
+    with socket.socket() as s:  # the server it started is gone too: the port is free again
+        assert s.connect_ex(("127.0.0.1", port)) != 0
