@@ -9,6 +9,7 @@ content-keyed, so a redone job overwrites them with identical bytes.
 from __future__ import annotations
 
 import json
+import warnings
 from typing import Any
 
 import numpy as np
@@ -143,8 +144,13 @@ def refresh_ratios(store: Store, experiment_id: int, r_min: float) -> int:
             agent = agents[e.agent_key]
             label = links[e.calibrator_key].label if e.calibrator_key in links else None
             below = min(e.mean_return, base.mean_return) < r_min
-            with np.errstate(divide="ignore", invalid="ignore"):
-                ratio = float(improvement_ratio(e.mean_return, base.mean_return, r_min))
+            with warnings.catch_warnings():
+                # an uncalibrated mean at r_min (MountainCar's -200: the goal never reached)
+                # makes the ratio undefined: stored as NULL and flagged, never used
+                warnings.simplefilter("ignore")
+                ratio = float(
+                    improvement_ratio(e.mean_return, base.mean_return, r_min, on_zero="nan")
+                )
             rows.append(
                 {
                     "experiment_id": experiment_id,

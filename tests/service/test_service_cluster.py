@@ -55,7 +55,7 @@ def _stop(proc: subprocess.Popen[bytes]) -> None:
 
 
 @pytest.fixture
-def two_node_cluster(tmp_path: Path) -> Iterator[tuple[str, str]]:
+def two_node_cluster(tmp_path: Path) -> Iterator[tuple[str, str, subprocess.Popen[bytes]]]:
     gcs, dashboard = _free_port(), _free_port()
     # a node with ccalib installed: the job's `ccalib run` entrypoint is on its PATH
     path = f"{Path(sys.executable).parent}{os.pathsep}{os.environ.get('PATH', '')}"
@@ -85,7 +85,7 @@ def two_node_cluster(tmp_path: Path) -> Iterator[tuple[str, str]]:
         )  # fmt: skip
         procs.append(worker)
         _wait_for_nodes(api, 2)
-        yield address, api
+        yield address, api, worker
     finally:
         for proc in reversed(procs):
             _stop(proc)
@@ -127,12 +127,79 @@ def _wait_for_nodes(api: str, n: int, timeout: float = 120) -> None:
     raise TimeoutError(f"{n} Ray nodes did not come up")
 
 
+def _submit(api: str, tmp_path: Path, name: str) -> str:
+    spec = {**TINY_SPEC, "name": name}
+    spec_path = tmp_path / f"{name}.yaml"
+    spec_path.write_text(yaml.safe_dump(spec))
+    proc = subprocess.run(
+        [sys.executable, "-m", "service.cli", "submit", str(spec_path), "--address", api,
+         "--workspace", str(tmp_path / "ws"), "--working-dir", str(tmp_path)],
+        capture_output=True, text=True, timeout=120, cwd=ROOT,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    return proc.stdout.split("submitted Ray job ")[1].split()[0]
+
+
+def _wait_for_job(api: str, job_id: str, timeout: float = 400) -> tuple[object, str]:
+    from ray.job_submission import JobStatus, JobSubmissionClient
+
+    client = JobSubmissionClient(api)
+    deadline = time.monotonic() + timeout
+    status = client.get_job_status(job_id)
+    while status not in (JobStatus.SUCCEEDED, JobStatus.FAILED, JobStatus.STOPPED):
+        assert time.monotonic() < deadline, client.get_job_logs(job_id)
+        time.sleep(1)
+        status = client.get_job_status(job_id)
+    return status, client.get_job_logs(job_id)
+
+
+def _group_tasks(pgid: int, prefix: str) -> list[int]:
+    """PIDs in process group ``pgid`` whose title starts with ``prefix`` (Ray names a worker
+    process after the task it runs)."""
+    found = []
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit():
+            continue
+        try:
+            if os.getpgid(int(entry)) != pgid:
+                continue
+            with open(f"/proc/{entry}/cmdline", "rb") as f:
+                if f.read().startswith(prefix.encode()):
+                    found.append(int(entry))
+        except OSError:
+            continue
+    return found
+
+
+def test_a_node_lost_mid_job_is_survived(
+    two_node_cluster: tuple[str, str, subprocess.Popen[bytes]], tmp_path: Path
+) -> None:
+    """The worker node dies (all its processes SIGKILLed) while it trains an agent: Ray
+    retries the job on the surviving node and the experiment completes."""
+    from ray.job_submission import JobStatus
+
+    _, api, worker = two_node_cluster
+    job_id = _submit(api, tmp_path, "tiny-node-lost")
+    deadline = time.monotonic() + 240
+    while time.monotonic() < deadline and not _group_tasks(worker.pid, "ray::run_train"):
+        time.sleep(0.2)
+    assert _group_tasks(worker.pid, "ray::run_train"), "no job ran on the worker node"
+    time.sleep(1.0)  # mid-job
+    os.killpg(worker.pid, signal.SIGKILL)
+    worker.wait(timeout=30)
+    status, logs = _wait_for_job(api, job_id)
+    assert status == JobStatus.SUCCEEDED, logs
+    jobs = Store(sqlite_url(tmp_path / "ws" / "results.db")).jobs()
+    assert len(jobs) == 12 and {j.status for j in jobs} == {"done"}
+    assert len({j.node_id for j in jobs if j.kind == "train"}) == 1  # all on the head in the end
+
+
 def test_submit_to_a_two_node_cluster_uses_both_nodes(
-    two_node_cluster: tuple[str, str], tmp_path: Path
+    two_node_cluster: tuple[str, str, subprocess.Popen[bytes]], tmp_path: Path
 ) -> None:
     from ray.job_submission import JobStatus, JobSubmissionClient
 
-    _, api = two_node_cluster
+    _, api, _ = two_node_cluster
     spec = {**TINY_SPEC, "name": "tiny-cluster"}
     spec_path = tmp_path / "tiny-cluster.yaml"
     spec_path.write_text(yaml.safe_dump(spec))

@@ -214,3 +214,40 @@ def test_ready_jobs_run_downstream_first(db_url: str, tmp_path: Path) -> None:
         s.get(Job, first[0].key).status = DONE
     ready = Driver(store, ArtefactStore(tmp_path))._ready(exp, 10, [])
     assert [j.key for j in ready] == [first[1].key, other.key]
+
+
+def test_ratios_at_r_min_are_flagged_not_fatal(db_url: str) -> None:
+    """An uncalibrated mean return equal to r_min (MountainCar: -200, the goal never reached)
+    makes the ratio undefined: it is stored as NULL and flagged, and the rest is computed."""
+    from service.models import Calibrator, Evaluation
+    from service.report import ratios_frame
+    from service.results import refresh_ratios
+    from service.store import upsert
+
+    store = Store(db_url)
+    exp = store.register_experiment("e", {}, "h")
+    train, cal, ev = _dag()
+    uncal = PlannedJob(job_key("evaluate", {"u": 1}), "evaluate", {"u": 1}, (train.key,))
+    store.add_jobs(exp, [train, cal, ev, uncal])
+    with store.session() as s:
+        upsert(s, Agent, [{"job_key": train.key, "env": "MountainCar-v0", "physics": "consistent",
+                           "algo": "dqn", "seed": 0, "hyperparameters": {}, "nominal_return": -100.0,
+                           "nominal_episodes": 5, "train_seconds": 1.0, "model_uri": "m.zip"}],
+               ["job_key"])  # fmt: skip
+        upsert(s, Calibrator, [{"job_key": cal.key, "agent_key": train.key, "method": "cc-disc",
+                                "params": {}, "n_transitions": 10, "fit_seconds": 0.1,
+                                "summary": {}, "artefact_uri": "c"}], ["job_key"])  # fmt: skip
+        rows = []
+        for key, calibrator, means in ((uncal.key, None, (-200.0, -150.0)),
+                                       (ev.key, cal.key, (-180.0, -120.0))):  # fmt: skip
+            for value, mean in zip((0.001, 0.002), means, strict=True):
+                rows.append({"job_key": key, "agent_key": train.key, "calibrator_key": calibrator,
+                             "shift_param": "gravity", "shift_value": value, "episodes": 5,
+                             "mean_return": mean, "std_return": 0.0, "action_change": 0.0,
+                             "fallback": 0.0, "returns_uri": "r"})  # fmt: skip
+        upsert(s, Evaluation, rows, ["job_key", "shift_value"])
+    assert refresh_ratios(store, exp, r_min=-200.0) == 2
+    df = ratios_frame(store, exp).set_index("shift_value")
+    assert df.loc[0.001, "below_r_min"] and df.loc[0.001, "ratio"] != df.loc[0.001, "ratio"]
+    assert not df.loc[0.002, "below_r_min"]
+    assert df.loc[0.002, "ratio"] == pytest.approx((-120 + 200) / (-150 + 200))
