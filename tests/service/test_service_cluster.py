@@ -20,6 +20,7 @@ from pathlib import Path
 
 import pytest
 import yaml
+from procs import descendants, tasks_under
 from tiny_spec import TINY_SPEC
 
 from service.store import Store, sqlite_url
@@ -153,24 +154,6 @@ def _wait_for_job(api: str, job_id: str, timeout: float = 400) -> tuple[object, 
     return status, client.get_job_logs(job_id)
 
 
-def _group_tasks(pgid: int, prefix: str) -> list[int]:
-    """PIDs in process group ``pgid`` whose title starts with ``prefix`` (Ray names a worker
-    process after the task it runs)."""
-    found = []
-    for entry in os.listdir("/proc"):
-        if not entry.isdigit():
-            continue
-        try:
-            if os.getpgid(int(entry)) != pgid:
-                continue
-            with open(f"/proc/{entry}/cmdline", "rb") as f:
-                if f.read().startswith(prefix.encode()):
-                    found.append(int(entry))
-        except OSError:
-            continue
-    return found
-
-
 def test_a_node_lost_mid_job_is_survived(
     two_node_cluster: tuple[str, str, subprocess.Popen[bytes]], tmp_path: Path
 ) -> None:
@@ -181,11 +164,14 @@ def test_a_node_lost_mid_job_is_survived(
     _, api, worker = two_node_cluster
     job_id = _submit(api, tmp_path, "tiny-node-lost")
     deadline = time.monotonic() + 240
-    while time.monotonic() < deadline and not _group_tasks(worker.pid, "ray::run_train"):
+    while time.monotonic() < deadline and not tasks_under(worker.pid, "ray::run_train"):
         time.sleep(0.2)
-    assert _group_tasks(worker.pid, "ray::run_train"), "no job ran on the worker node"
+    assert tasks_under(worker.pid, "ray::run_train"), "no job ran on the worker node"
     time.sleep(1.0)  # mid-job
-    os.killpg(worker.pid, signal.SIGKILL)
+    node = [worker.pid, *descendants(worker.pid)]  # the whole node: raylet, agents, workers
+    for pid in reversed(node):
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(pid, signal.SIGKILL)
     worker.wait(timeout=30)
     status, logs = _wait_for_job(api, job_id)
     assert status == JobStatus.SUCCEEDED, logs

@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 import yaml
+from procs import tasks_under
 from sqlalchemy import select
 from tiny_spec import TINY_SPEC
 
@@ -38,32 +39,6 @@ def _copy_workspace(src: Workspace, dst: Path) -> Workspace:
         a.backup(b)
     shutil.copytree(src.root / "artifacts", dst / "artifacts")
     return Workspace.resolve(dst)
-
-
-def _descendants(pid: int) -> list[int]:
-    children: dict[int, list[int]] = {}
-    for entry in os.listdir("/proc"):
-        if entry.isdigit():
-            try:
-                with open(f"/proc/{entry}/stat") as f:
-                    ppid = int(f.read().rsplit(")", 1)[1].split()[1])
-            except OSError:
-                continue
-            children.setdefault(ppid, []).append(int(entry))
-    out, frontier = [], [pid]
-    while frontier:
-        nxt = [c for p in frontier for c in children.get(p, [])]
-        out += nxt
-        frontier = nxt
-    return out
-
-
-def _cmdline(pid: int) -> str:
-    try:
-        with open(f"/proc/{pid}/cmdline", "rb") as f:
-            return f.read().replace(b"\0", b" ").decode(errors="replace")
-    except OSError:
-        return ""
 
 
 def test_corrupt_model_fails_its_jobs_blocks_dependants_and_the_rest_completes(
@@ -115,12 +90,12 @@ def test_a_worker_killed_mid_job_is_retried_and_the_experiment_completes(
     def kill_a_training_worker() -> None:
         deadline = time.monotonic() + 60
         while time.monotonic() < deadline and not killed:
-            for pid in _descendants(os.getpid()):
-                if _cmdline(pid).startswith("ray::run_train"):
-                    time.sleep(0.5)  # mid-job, not at its first instruction
-                    os.kill(pid, signal.SIGKILL)
-                    killed.append(pid)
-                    return
+            running = tasks_under(os.getpid(), "ray::run_train")
+            if running:
+                time.sleep(0.5)  # mid-job, not at its first instruction
+                os.kill(running[0], signal.SIGKILL)
+                killed.append(running[0])
+                return
             time.sleep(0.05)
 
     killer = threading.Thread(target=kill_a_training_worker)
