@@ -244,7 +244,10 @@ def markdown(rep: ExperimentReport, figures: list[str]) -> str:
     ]
     flagged = int(rep.ratios["below_r_min"].sum()) if len(rep.ratios) else 0
     if flagged:
-        lines.append(f"- **{flagged} ratio rows flagged** (a mean return below r_min): not used")
+        lines.append(
+            f"- **{flagged} ratio rows flagged** (a mean return at or below r_min, where the "
+            "ratio is undefined or meaningless): not used"
+        )
     lines += [
         "",
         "## Headline (mean over the shift grid of the per-shift IQM)",
