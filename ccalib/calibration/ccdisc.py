@@ -36,9 +36,8 @@ from ccalib.calibration.io import load_calibrator, save_calibrator
 from ccalib.calibration.scores import (
     SCORE_KINDS,
     TARGET_KINDS,
+    calibration_scores,
     check_choice,
-    q_values,
-    scores,
 )
 from ccalib.calibration.transitions import Transitions
 
@@ -141,10 +140,9 @@ class CCDisc:
     def fit(self, t: Transitions, q_fn: QFunction, gamma: float) -> CCDisc:
         """Score the transitions with ``q_fn`` (the online network) and calibrate every cell."""
         start = time.perf_counter()
-        if not isinstance(t, Transitions):
-            raise ValueError(f"t must be a Transitions, got {type(t).__name__}")
-        eps, valid = scores(t, q_fn, gamma, self.score, self.target, self.truncation_as_terminal)
-        n_actions = q_values(q_fn, t.obs[:1]).shape[1]
+        eps, valid, n_actions = calibration_scores(
+            t, q_fn, gamma, self.score, self.target, self.truncation_as_terminal
+        )
         return self.fit_scores(t.obs, t.actions, eps, n_actions, valid, _start=start)
 
     def fit_scores(

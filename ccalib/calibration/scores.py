@@ -115,3 +115,18 @@ def scores(
     q_taken = q[np.arange(len(t)), t.actions]
     eps = q_taken - y
     return (np.abs(eps) if score == "unsigned" else eps), valid
+
+
+def calibration_scores(
+    t: Transitions,
+    q_fn: QFunction,
+    gamma: float,
+    score: str = "signed",
+    target: str = "td",
+    truncation_as_terminal: bool = False,
+) -> tuple[np.ndarray, np.ndarray, int]:
+    """What a calibrator's ``fit`` starts from: ``(eps (N,), valid (N,) bool, n_actions)``."""
+    if not isinstance(t, Transitions):
+        raise ValueError(f"t must be a Transitions, got {type(t).__name__}")
+    eps, valid = scores(t, q_fn, gamma, score, target, truncation_as_terminal)
+    return eps, valid, int(q_values(q_fn, t.obs[:1]).shape[1])
