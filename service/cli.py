@@ -77,6 +77,14 @@ def _workspace(workspace: Path | None, db: str | None, mlflow: str | None):  # n
     return Workspace.resolve(workspace, db, mlflow)
 
 
+def _experiment_or_exit(store, name: str, db_url: str):  # noqa: ANN001, ANN202
+    """The experiment row named ``name``, or exit 2 saying it is not in the database."""
+    exp = store.experiment(name)
+    if exp is None:
+        raise _fail(f"no experiment named {name!r} in {db_url}", 2)
+    return exp
+
+
 def _spec_or_exit(path: Path):  # noqa: ANN202
     try:
         return load_spec(path)
@@ -234,9 +242,7 @@ def resume(
 
     ws = _workspace(workspace, db, mlflow)
     store = ws.store()
-    exp = store.experiment(experiment)
-    if exp is None:
-        raise _fail(f"no experiment named {experiment!r} in {ws.db_url}", 2)
+    exp = _experiment_or_exit(store, experiment, ws.db_url)
     if retry_failed:
         store.unblock(exp.id)
     raise typer.Exit(
@@ -255,11 +261,10 @@ def status(
 
     ws = _workspace(workspace, db, None)
     store = ws.store()
-    exps = store.experiments()
     if experiment is not None:
-        exps = [e for e in exps if e.name == experiment]
-        if not exps:
-            raise _fail(f"no experiment named {experiment!r} in {ws.db_url}", 2)
+        exps = [_experiment_or_exit(store, experiment, ws.db_url)]
+    else:
+        exps = store.experiments()
     if not exps:
         out.print(f"no experiments in {ws.db_url}", markup=False)
     for e in exps:
@@ -280,8 +285,7 @@ def report(
     ws = _workspace(workspace, db, mlflow)
     store = ws.store()
     for name in experiments:  # every name is checked before anything is written
-        if store.experiment(name) is None:
-            raise _fail(f"no experiment named {name!r} in {ws.db_url}", 2)
+        _experiment_or_exit(store, name, ws.db_url)
     tracker = ws.tracker(store)
     reports = []
     for name in experiments:
@@ -329,9 +333,7 @@ def ratios(
 
     ws = _workspace(workspace, db, None)
     store = ws.store()
-    exp = store.experiment(experiment)
-    if exp is None:
-        raise _fail(f"no experiment named {experiment!r} in {ws.db_url}", 2)
+    exp = _experiment_or_exit(store, experiment, ws.db_url)
     _emit(ratios_frame(store, exp.id), fmt, f"{experiment}: per-seed improvement ratios")
 
 
