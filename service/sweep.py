@@ -1190,6 +1190,9 @@ def main_sweep(
                 path,
             )
         result = run_sweep(sweep, ws, ray_address)
+        from service.sweep_report import build_sweep_report, write_sweep_report
+
+        folder = write_sweep_report(build_sweep_report(ws.store(), sweep.name), ws.reports)
     except SpecError as exc:
         err.print(str(exc), markup=False, highlight=False)
         return 2
@@ -1206,4 +1209,5 @@ def main_sweep(
         markup=False,
     )
     out.print(f"results database: {ws.db_url} (tables sweeps, sweep_trials)", markup=False)
+    out.print(f"report: {folder / 'report.md'}", markup=False, soft_wrap=True)
     return 0 if result.ok else 1

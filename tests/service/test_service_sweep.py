@@ -356,6 +356,38 @@ def test_failing_trial_is_recorded_while_others_complete(
     assert status == {rows[600].config_hash: "FAILED", ok.config_hash: "FINISHED"}
 
 
+def test_sweep_report_has_each_trials_headline_with_a_ci(
+    tiny: Workspace, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from service.sweep_report import build_sweep_report
+
+    path = tmp_path / "tiny-alpha.yaml"
+    path.write_text(yaml.safe_dump(ALPHA_SWEEP))
+    assert main_sweep(str(path), tiny.root) == 0  # trials done already or run now
+    folder = tiny.reports / "sweeps" / "tiny-alpha"
+    assert f"report: {folder / 'report.md'}" in capsys.readouterr().out
+    assert {"report.md", "ratios.csv", "summary.csv", "ablation.png", "ablation.svg"} <= {
+        p.name for p in folder.iterdir()
+    }
+    store = Store(tiny.db_url)
+    rep = build_sweep_report(store, "tiny-alpha", reps=2_000)
+    rows = _rows(tiny, "tiny-alpha")
+    store.close()
+    overall = rep.overall()
+    # spec order, and each headline is the stored trial's (ccalib.stats over the same ratios)
+    assert list(overall["alpha"]) == [0.05, DISC["alpha"], 0.3]
+    stored = {r.config["alpha"]: r.headline for r in rows.values()}
+    for r in overall.itertuples():
+        assert r.iqm == pytest.approx(stored[r.alpha])
+        assert r.ci_lo <= r.iqm <= r.ci_hi and r.n_seeds == len(
+            rows[next(iter(rows))].ratios["seed"]
+        )
+    text = (folder / "report.md").read_text()
+    assert "| alpha | IQM ratio | 95 % CI | seeds |" in text and "ablation.png" in text
+    with pytest.raises(KeyError, match="no sweep named"):
+        build_sweep_report(Store(tiny.db_url), "no-such-sweep")
+
+
 def test_example_sweep_specs_parse() -> None:
     for path in sorted((ROOT / "experiments" / "sweeps").glob("*.yaml")):
         sweep = parse_sweep(yaml.safe_load(path.read_text()), str(path))

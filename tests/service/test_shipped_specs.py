@@ -1,4 +1,5 @@
-"""Every spec shipped in experiments/ is valid, and the thesis specs follow the protocol."""
+"""Every experiment spec shipped in experiments/ is valid and the thesis specs follow the
+protocol (the sweep specs: test_service_sweep.py)."""
 
 from __future__ import annotations
 
@@ -9,15 +10,13 @@ import pytest
 from ccalib.envs.specs import thesis_grid
 from service.planner import plan
 from service.spec import load_spec
-from service.sweep import load_sweep
 
 EXPERIMENTS = Path(__file__).resolve().parents[2] / "experiments"
 SPECS = sorted(p for p in EXPERIMENTS.rglob("*.yaml") if "sweeps" not in p.parts)
-SWEEPS = sorted((EXPERIMENTS / "sweeps").glob("*.yaml"))
 
 
 def test_the_specs_are_found() -> None:
-    assert len(SPECS) >= 10 and len(SWEEPS) >= 3
+    assert len(SPECS) >= 10
 
 
 @pytest.mark.parametrize("path", SPECS, ids=lambda p: p.stem)
@@ -28,9 +27,3 @@ def test_experiment_spec_is_valid(path: Path) -> None:
         assert spec.name.startswith("thesis-")
         assert spec.agents.seeds == 25 and spec.evaluation.episodes == 250
         assert spec.evaluation.shift.values == "thesis" and thesis_grid(spec.env).size >= 15
-
-
-@pytest.mark.parametrize("path", SWEEPS, ids=lambda p: p.stem)
-def test_sweep_spec_is_valid_and_names_a_shipped_experiment(path: Path) -> None:
-    sweep = load_sweep(path)
-    assert sweep.experiment in {load_spec(p).name for p in SPECS}
