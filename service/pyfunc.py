@@ -14,6 +14,7 @@ from typing import Any
 import mlflow.pyfunc
 import numpy as np
 
+MODEL_CODE = Path(__file__).with_name("pyfunc_model.py")
 REQUIREMENTS = ["torch", "stable-baselines3", "gymnasium", "numpy", "scipy", "scikit-learn"]
 
 
@@ -71,7 +72,7 @@ def log_calibrated_policy(
             warnings.filterwarnings("ignore", message=".*input example.*", category=UserWarning)
             mlflow.pyfunc.save_model(
                 path=str(target),
-                python_model=CalibratedPolicy(),
+                python_model=str(MODEL_CODE),  # models from code: no pickled object
                 artifacts=artifacts,
                 signature=signature,
                 pip_requirements=REQUIREMENTS,

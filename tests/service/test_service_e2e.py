@@ -87,6 +87,7 @@ def test_tiny_experiment_end_to_end(first_run: dict[str, Any], tmp_path: Path) -
 
     cal_run = by_kind["calibrate"][0]
     local = client.download_artifacts(cal_run.info.run_id, "policy", str(tmp_path))
+    assert not list(Path(local).rglob("*.pkl"))  # saved as model code, not a pickled object
     policy = mlflow.pyfunc.load_model(local)
     cal_job = jobs[cal_run.data.tags["ccalib.job_key"]]
     agent_job = jobs[cal_job.payload["agent"]]

@@ -1,0 +1,11 @@
+"""MLflow "models from code" entry point for :class:`service.pyfunc.CalibratedPolicy`.
+
+``mlflow.pyfunc.save_model(python_model=<this file>)`` stores this file instead of a
+cloudpickle of the model object; loading runs it, which imports the class from ccalib.
+"""
+
+from mlflow.models import set_model
+
+from service.pyfunc import CalibratedPolicy
+
+set_model(CalibratedPolicy())
