@@ -391,5 +391,5 @@ def test_sweep_report_has_each_trials_headline_with_a_ci(
 def test_example_sweep_specs_parse() -> None:
     for path in sorted((ROOT / "experiments" / "sweeps").glob("*.yaml")):
         sweep = parse_sweep(yaml.safe_load(path.read_text()), str(path))
-        assert sweep.experiment == "thesis-cartpole-dqn"
+        assert sweep.experiment in ("thesis-cartpole-dqn", "thesis-cartpole-dqn-reference")
         assert len(trial_configs(sweep)) >= 2
