@@ -153,8 +153,12 @@ def write_sweep_report(rep: SweepReport, reports_dir: Path) -> Path:
     figures: list[str] = []
     overall = rep.overall().dropna(subset=["iqm"])
     if len(overall):
+        params = [c for c in rep.configs.columns if c != "variant"]
+        axis = ", ".join(params)  # bars labelled by their values only: short tick labels
+        overall[axis] = [", ".join(str(r[p]) for p in params) for _, r in overall.iterrows()]
         fig = plots.ablation_bars(
             overall,
+            label=axis,
             title=f"{rep.name} ({rep.method} on {rep.experiment})",
             path=[folder / "ablation.png", folder / "ablation.svg"],
         )
