@@ -283,6 +283,7 @@ def markdown(rep: ExperimentReport, figures: list[str]) -> str:
                 f"| {r.shift_value:g} | {_fmt(r.iqm)} | {_fmt(r.ci_lo)} – {_fmt(r.ci_hi)} | {r.n_seeds} |"
             )
         lines.append("")
+    lines += returns_table(rep)
     if len(rep.evaluations):
         diag = (
             rep.evaluations[rep.evaluations["method"] != "uncalibrated"]
@@ -313,6 +314,26 @@ def markdown(rep: ExperimentReport, figures: list[str]) -> str:
     for fig in figures:
         lines += [f"![{Path(fig).stem}]({fig})", ""]
     return "\n".join(lines) + "\n"
+
+
+def returns_table(rep: ExperimentReport) -> list[str]:
+    """Markdown lines: the mean return per shift value and policy, averaged over kept seeds
+    (the raw numbers behind the ratios, readable where a ratio is ill-defined)."""
+    if not len(rep.evaluations):
+        return []
+    means = rep.evaluations.pivot_table(
+        index="shift_value", columns=["algo", "method"], values="mean_return", aggfunc="mean"
+    )
+    cols = list(means.columns)
+    lines = [
+        "## Mean return per shift value (mean over the kept seeds)",
+        "",
+        f"| {rep.spec.shift_param()} | " + " | ".join(f"{a} / {m}" for a, m in cols) + " |",
+        "|" + "---|" * (len(cols) + 1),
+    ]
+    for value, row in means.iterrows():
+        lines.append(f"| {value:g} | " + " | ".join(f"{row[c]:.1f}" for c in cols) + " |")
+    return [*lines, ""]
 
 
 def figures(rep: ExperimentReport, folder: Path) -> list[str]:

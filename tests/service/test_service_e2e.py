@@ -133,7 +133,16 @@ def test_tiny_experiment_end_to_end(first_run: dict[str, Any], tmp_path: Path) -
         "coverage-dqn-cc-disc.png",
     ):
         assert (folder / name).stat().st_size > 0
-    assert "cc-disc" in (folder / "report.md").read_text()
+    text = (folder / "report.md").read_text()
+    assert "cc-disc" in text
+    # the raw mean returns behind the ratios: one row per shift value, mean over kept seeds
+    ev = rep.evaluations
+    want = ev[(ev["method"] == "uncalibrated") & (ev["shift_value"] == 0.5)]["mean_return"].mean()
+    lines = text.splitlines()
+    at = next(i for i, line in enumerate(lines) if line.startswith("| length | dqn / "))
+    column = [c.strip() for c in lines[at].split("|")].index("dqn / uncalibrated")
+    row = next(line for line in lines[at:] if line.startswith("| 0.5 |"))
+    assert float(row.split("|")[column]) == pytest.approx(want, abs=0.05)
     reports = client.search_runs([exp.experiment_id], "tags.`ccalib.kind` = 'report'")
     assert len(reports) == 1
 
