@@ -200,12 +200,13 @@ def coverage_histogram(
     if w.shape != cov.shape or fb.shape != cov.shape or np.any(w < 0):
         raise ValueError("weights and fallback must match coverage's shape; weights >= 0")
     k = math.ceil((n_calib + 1) * (1 - alpha))
-    if k > n_calib:
-        raise ValueError(f"n_calib={n_calib} is too small for alpha={alpha}: k={k} > n")
+    # k > n: no finite conformal bound at this set size (the calibrators use the largest
+    # score, DESIGN §3), so there is no Beta reference to draw
+    ref = beta_dist(k, n_calib + 1 - k) if k <= n_calib else None
     fig, ax = _new_figure()
-    ref = beta_dist(k, n_calib + 1 - k)
     # Zoom on where the mass is: from the lowest coverage (or the Beta's 0.1 % tail) to 1.
-    left = max(0.0, min(float(cov.min()), float(ref.ppf(0.001))) - 0.01)
+    tail = float(cov.min()) if ref is None else float(ref.ppf(0.001))
+    left = max(0.0, min(float(cov.min()), tail) - 0.01)
     edges = np.linspace(left, 1.0, bins + 1)
     total = w.sum()
     if total <= 0:
@@ -219,9 +220,10 @@ def coverage_histogram(
         color=[OKABE_ITO[0], OKABE_ITO[1]],
         label=["calibrated cells", "fallback cells"],
     )
-    grid = np.linspace(left, 1.0, 400)
-    ax.plot(grid, ref.pdf(grid), color=OKABE_ITO[7], linewidth=1.6,
-            label=f"Beta({k}, {n_calib + 1 - k}) reference")  # fmt: skip
+    if ref is not None:
+        grid = np.linspace(left, 1.0, 400)
+        ax.plot(grid, ref.pdf(grid), color=OKABE_ITO[7], linewidth=1.6,
+                label=f"Beta({k}, {n_calib + 1 - k}) reference")  # fmt: skip
     mean_cov = float(np.sum(w * cov) / total)
     ax.axvline(
         1 - alpha, color=OKABE_ITO[3], linestyle="--", label=f"target 1 - alpha = {1 - alpha:g}"

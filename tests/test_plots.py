@@ -98,8 +98,9 @@ def test_coverage_histogram_against_beta(tmp_path: Path) -> None:
     _save_and_check(fig, tmp_path, "coverage")
     with pytest.raises(ValueError, match="coverage"):
         plots.coverage_histogram(np.array([1.2]), n_calib=n, alpha=alpha)
-    with pytest.raises(ValueError, match="too small"):
-        plots.coverage_histogram(cov, n_calib=5, alpha=0.01)
+    # too few scores per cell for a finite bound (k > n): drawn without a Beta reference
+    small = plots.coverage_histogram(cov, n_calib=66, alpha=0.01)
+    assert not any(ln.get_label().startswith("Beta") for ln in small.axes[0].lines)
     with pytest.raises(ValueError, match="alpha"):
         plots.coverage_histogram(cov, n_calib=n, alpha=1.5)
 
