@@ -16,6 +16,7 @@ import numpy as np
 import pandas as pd
 from sqlalchemy import select
 
+from service.report import _fmt
 from service.store import DONE, Store
 from service.sweep import config_label
 from service.sweep_models import Sweep, SweepTrial
@@ -106,10 +107,6 @@ def _spec_configs(spec: dict) -> list[dict]:
             return []
         configs = [{**c, param: v} for c in configs for v in values]
     return configs
-
-
-def _fmt(x: float) -> str:
-    return "—" if x is None or not np.isfinite(x) else f"{x:.3f}"
 
 
 def markdown(rep: SweepReport, figures: list[str]) -> str:
