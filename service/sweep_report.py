@@ -18,7 +18,7 @@ from sqlalchemy import select
 
 from service.report import _fmt
 from service.store import DONE, Store
-from service.sweep import config_label
+from service.sweep import SweepSpec, config_label, expand_search
 from service.sweep_models import Sweep, SweepTrial
 
 
@@ -76,7 +76,9 @@ def build_sweep_report(
                             "ratio": matrix[i, j],
                         }  # fmt: skip
                     )
-    order = {config_label(c): i for i, c in enumerate(_spec_configs(spec))}
+    order = {
+        config_label(c): i for i, c in enumerate(expand_search(SweepSpec.model_validate(spec)))
+    }
     variants.sort(key=lambda v: order.get(v, len(order)))
     ratios = pd.DataFrame(ratio_rows, columns=["variant", "seed", "shift_value", "ratio"])
     summary = (
@@ -96,17 +98,6 @@ def build_sweep_report(
         ratios=ratios,
         summary=summary,
     )
-
-
-def _spec_configs(spec: dict) -> list[dict]:
-    """The grid of the spec's search space in spec order (grid domains; others as found)."""
-    configs: list[dict] = [{}]
-    for param, domain in spec.get("search", {}).items():
-        values = domain.get("grid") if isinstance(domain, dict) else None
-        if values is None:
-            return []
-        configs = [{**c, param: v} for c in configs for v in values]
-    return configs
 
 
 def markdown(rep: SweepReport, figures: list[str]) -> str:

@@ -157,6 +157,7 @@ class CCNN:
         self.small_sets_ = bool(small)
         self._indexes: list[KNNIndex | None] = []
         self._rows = self._groups()
+        self._group_scores = [self.point_scores_[rows] for rows in self._rows]
         self.cutoffs_ = np.full(len(self._rows), np.nan)
         point_offsets = []
         for g, rows in enumerate(self._rows):
@@ -174,7 +175,7 @@ class CCNN:
             index = make_index(self.index, feats)
             dist, idx = query_excluding_self(index, feats, self.k)
             self.cutoffs_[g] = np.quantile(dist.max(axis=1), self.max_distance_quantile)
-            point_offsets.append(_neighbour_quantile(self.point_scores_[rows][idx], self._rank))
+            point_offsets.append(_neighbour_quantile(self._group_scores[g][idx], self._rank))
             self._indexes.append(index)
         if not point_offsets:  # with sparse_actions="fallback" every action may be too sparse
             sizes = ", ".join(f"action {g}: {rows.size}" for g, rows in enumerate(self._rows))
@@ -202,14 +203,11 @@ class CCNN:
             index = self._indexes[g]
             if index is None or b == 0:
                 continue
-            feats = self._features(z, a)
-            if hasattr(index, "query_within"):  # stop searching at the cut-off: same result
-                dist, idx = index.query_within(feats, self.k, self.cutoffs_[g])
-            else:
-                dist, idx = index.query(feats, self.k)
+            # a search bounded by the cut-off: a neighbour beyond it means the fallback anyway
+            dist, idx = index.query_within(self._features(z, a), self.k, self.cutoffs_[g])
             far = dist.max(axis=1) > self.cutoffs_[g]  # inf (beyond the cut-off) is far too
             if (~far).any():
-                scores = self.point_scores_[self._rows[g]][idx[~far]]
+                scores = self._group_scores[g][idx[~far]]
                 out[~far, a] = _neighbour_quantile(scores, self._rank)
             mask[:, a] = far
         return out, mask

@@ -1,7 +1,9 @@
 """k-nearest-neighbour indexes for CC-NN (thesis §2.3.1, §4.7.2).
 
 Every index answers ``query(q, k) -> (dist, idx)``: (B, k) Euclidean distances (float64,
-ascending not guaranteed) and (B, k) int64 row numbers into the indexed points. Exact:
+ascending not guaranteed) and (B, k) int64 row numbers into the indexed points, and
+``query_within(q, k, radius)``: the same with every neighbour beyond ``radius`` reported at
+distance inf (scipy's tree stops searching there; the others search fully). Exact:
 "brute" (BLAS distances, chunked), "kdtree" (scikit-learn), "ckdtree" (scipy), "faiss"
 (faiss-cpu ``IndexFlatL2``, float32). Approximate: "hnsw" (hnswlib, for large state spaces).
 """
@@ -22,8 +24,24 @@ DEFAULT_INDEX = "ckdtree"
 class KNNIndex(Protocol):
     def query(self, q: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]: ...
 
+    def query_within(
+        self, q: np.ndarray, k: int, radius: float
+    ) -> tuple[np.ndarray, np.ndarray]: ...
 
-class BruteIndex:
+
+class _FullSearch:
+    """``query_within`` for indexes that cannot bound their search: search fully, then mark
+    the neighbours beyond the radius (their row numbers are left as found)."""
+
+    def query(self, q: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+        raise NotImplementedError
+
+    def query_within(self, q: np.ndarray, k: int, radius: float) -> tuple[np.ndarray, np.ndarray]:
+        dist, idx = self.query(q, k)
+        return np.where(dist > radius, np.inf, dist), idx
+
+
+class BruteIndex(_FullSearch):
     """Exact kNN by ||q||^2 - 2 q.p + ||p||^2 (one matmul per chunk) and ``argpartition``;
     the k selected distances are then recomputed directly (no cancellation error)."""
 
@@ -48,7 +66,7 @@ class BruteIndex:
         return out_d, out_i
 
 
-class SklearnKDTree:
+class SklearnKDTree(_FullSearch):
     """scikit-learn ``KDTree`` (the thesis code's choice)."""
 
     def __init__(self, points: np.ndarray) -> None:
@@ -83,7 +101,7 @@ class ScipyCKDTree:
         return dist, idx.astype(np.int64)
 
 
-class FaissFlat:
+class FaissFlat(_FullSearch):
     """faiss ``IndexFlatL2`` (exact, float32 distances), one thread."""
 
     def __init__(self, points: np.ndarray) -> None:
@@ -98,7 +116,7 @@ class FaissFlat:
         return np.sqrt(np.maximum(d2, 0.0)).astype(np.float64), idx.astype(np.int64)
 
 
-class HNSWIndex:
+class HNSWIndex(_FullSearch):
     """hnswlib HNSW graph (approximate; deterministic: fixed seed, one thread)."""
 
     def __init__(self, points: np.ndarray, m: int = 16, ef: int = 200, seed: int = 0) -> None:

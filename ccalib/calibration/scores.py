@@ -99,6 +99,22 @@ def scores(
     Returns ``(eps, valid)``: (N,) float64 scores (NaN where not valid) and (N,) bool validity
     (all True for TD targets; MC drops incomplete episodes).
     """
+    eps, valid, _ = calibration_scores(t, q_fn, gamma, score, target, truncation_as_terminal)
+    return eps, valid
+
+
+def calibration_scores(
+    t: Transitions,
+    q_fn: QFunction,
+    gamma: float,
+    score: str = "signed",
+    target: str = "td",
+    truncation_as_terminal: bool = False,
+) -> tuple[np.ndarray, np.ndarray, int]:
+    """What a calibrator's ``fit`` starts from: :func:`scores` plus the number of actions
+    (read off the same Q forward pass): ``(eps (N,), valid (N,) bool, n_actions)``."""
+    if not isinstance(t, Transitions):
+        raise ValueError(f"t must be a Transitions, got {type(t).__name__}")
     check_choice("score", score, SCORE_KINDS)
     check_choice("target", target, TARGET_KINDS)
     if target == "td":
@@ -112,21 +128,5 @@ def scores(
             f"actions must lie in [0, n_actions={q.shape[1]}), got range "
             f"[{int(t.actions.min())}, {int(t.actions.max())}]"
         )
-    q_taken = q[np.arange(len(t)), t.actions]
-    eps = q_taken - y
-    return (np.abs(eps) if score == "unsigned" else eps), valid
-
-
-def calibration_scores(
-    t: Transitions,
-    q_fn: QFunction,
-    gamma: float,
-    score: str = "signed",
-    target: str = "td",
-    truncation_as_terminal: bool = False,
-) -> tuple[np.ndarray, np.ndarray, int]:
-    """What a calibrator's ``fit`` starts from: ``(eps (N,), valid (N,) bool, n_actions)``."""
-    if not isinstance(t, Transitions):
-        raise ValueError(f"t must be a Transitions, got {type(t).__name__}")
-    eps, valid = scores(t, q_fn, gamma, score, target, truncation_as_terminal)
-    return eps, valid, int(q_values(q_fn, t.obs[:1]).shape[1])
+    eps = q[np.arange(len(t)), t.actions] - y
+    return (np.abs(eps) if score == "unsigned" else eps), valid, int(q.shape[1])
