@@ -86,10 +86,14 @@ def _default_env_factory(env_id: str, physics: str) -> gym.Env:
     return make_env(env_id, physics=physics)
 
 
+Q_CHUNK_ROWS = 65_536  # rows per forward pass in q_function
+
+
 def q_function(model: DQN) -> QFn:
     """Batched Q adapter on the ONLINE network: (B, obs_dim) float32 -> (B, n_actions) float32.
 
-    The thesis scores with the online Q (DESIGN.md §5). Runs under ``torch.inference_mode``.
+    The thesis scores with the online Q (DESIGN.md §5). Runs under ``torch.inference_mode``,
+    at most ``Q_CHUNK_ROWS`` rows per forward pass.
     """
     obs_shape = tuple(model.observation_space.shape or ())
     q_net = model.q_net
@@ -102,7 +106,16 @@ def q_function(model: DQN) -> QFn:
                 f"obs has shape {batch.shape}; allowed: (B, {', '.join(map(str, obs_shape))})"
             )
         with th.inference_mode():
-            return q_net(th.as_tensor(batch, device=device)).cpu().numpy()
+            if len(batch) <= Q_CHUNK_ROWS:
+                return q_net(th.as_tensor(batch, device=device)).cpu().numpy()
+            # bounded memory for million-transition calibrations: the hidden activations of
+            # one forward pass grow with the batch
+            return np.concatenate(
+                [
+                    q_net(th.as_tensor(batch[i : i + Q_CHUNK_ROWS], device=device)).cpu().numpy()
+                    for i in range(0, len(batch), Q_CHUNK_ROWS)
+                ]
+            )
 
     return q_fn
 

@@ -21,6 +21,7 @@ from ccalib.agents import (
     q_function,
     resolve_hparams,
     train,
+    training,
 )
 
 CLASSES = {"dqn": DQN, "ddqn": DoubleDQN, "cql": CQLDQN}
@@ -258,3 +259,13 @@ def test_time_limit_truncation_bootstraps_in_training_targets() -> None:
     assert buffer.dones[199, 0] == 1 and buffer.timeouts[199, 0] == 1
     samples = buffer._get_samples(np.array([198, 199]))
     np.testing.assert_array_equal(samples.dones.numpy()[:, 0], [0.0, 0.0])
+
+
+def test_q_function_chunks_large_batches_row_for_row(monkeypatch: pytest.MonkeyPatch) -> None:
+    agent = trained("LunarLander-v3", "dqn")
+    obs = sample_obs("LunarLander-v3", 10, 4)
+    whole = q_function(agent.model)(obs)
+    monkeypatch.setattr(training, "Q_CHUNK_ROWS", 3)  # 10 rows -> chunks of 3, 3, 3, 1
+    chunked = q_function(agent.model)(obs)
+    assert chunked.shape == whole.shape == (10, 4)
+    np.testing.assert_allclose(chunked, whole, rtol=1e-6, atol=1e-6)
