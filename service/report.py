@@ -355,6 +355,20 @@ def figures(rep: ExperimentReport, folder: Path) -> list[str]:
         )
         plt.close(fig)
         names.append(f"{stem}.png")
+    if rep.evaluations["algo"].nunique() > 1:  # the algorithms side by side (thesis Fig. 5.3)
+        both = rep.evaluations.assign(
+            method=rep.evaluations["algo"] + " / " + rep.evaluations["method"]
+        )
+        stem = "robustness-algos"
+        fig = plots.robustness_curves(
+            both,
+            param=param,
+            nominal=nominal,
+            title=f"{rep.spec.env}: mean return vs {param}, every algorithm",
+            path=[folder / f"{stem}.png", folder / f"{stem}.svg"],
+        )
+        plt.close(fig)
+        names.append(f"{stem}.png")
     for algo, g in rep.summary.groupby("algo"):
         stem = f"ratio-{algo}"
         fig = plots.ratio_curves(
