@@ -343,60 +343,41 @@ def figures(rep: ExperimentReport, folder: Path) -> list[str]:
     from ccalib import plots
 
     names: list[str] = []
-    param, nominal = rep.spec.shift_param(), _nominal(rep.spec)
-    for algo, g in rep.evaluations.groupby("algo"):
-        stem = f"robustness-{algo}"
-        fig = plots.robustness_curves(
-            g,
-            param=param,
-            nominal=nominal,
-            title=f"{rep.spec.env} {algo}: mean return vs {param}",
-            path=[folder / f"{stem}.png", folder / f"{stem}.svg"],
-        )
-        plt.close(fig)
+
+    def draw(stem: str, plot: Any, data: Any, **kwargs: Any) -> None:
+        plt.close(plot(data, path=[folder / f"{stem}.png", folder / f"{stem}.svg"], **kwargs))
         names.append(f"{stem}.png")
+
+    env, param, nominal = rep.spec.env, rep.spec.shift_param(), _nominal(rep.spec)
+    curves = [
+        (f"robustness-{algo}", g, f"{env} {algo}: mean return vs {param}")
+        for algo, g in rep.evaluations.groupby("algo")
+    ]
     if rep.evaluations["algo"].nunique() > 1:  # the algorithms side by side (thesis Fig. 5.3)
-        both = rep.evaluations.assign(
+        every = rep.evaluations.assign(
             method=rep.evaluations["algo"] + " / " + rep.evaluations["method"]
         )
-        stem = "robustness-algos"
-        fig = plots.robustness_curves(
-            both,
-            param=param,
-            nominal=nominal,
-            title=f"{rep.spec.env}: mean return vs {param}, every algorithm",
-            path=[folder / f"{stem}.png", folder / f"{stem}.svg"],
-        )
-        plt.close(fig)
-        names.append(f"{stem}.png")
+        curves.append(("robustness-algos", every, f"{env}: mean return vs {param}, every algo"))
+    for stem, g, title in curves:
+        draw(stem, plots.robustness_curves, g, param=param, nominal=nominal, title=title)
     for algo, g in rep.summary.groupby("algo"):
-        stem = f"ratio-{algo}"
-        fig = plots.ratio_curves(
-            g,
-            param=param,
-            nominal=nominal,
-            title=f"{rep.spec.env} {algo}: IQM improvement ratio over seeds",
-            path=[folder / f"{stem}.png", folder / f"{stem}.svg"],
-        )
-        plt.close(fig)
-        names.append(f"{stem}.png")
+        title = f"{env} {algo}: IQM improvement ratio over seeds"
+        draw(f"ratio-{algo}", plots.ratio_curves, g, param=param, nominal=nominal, title=title)
     for (algo, method), c in sorted(rep.coverage.items()):
         calibrated = c["cell_n_calib"][~c["cell_fallback"].astype(bool)]
         n_calib = int(np.median(calibrated)) if calibrated.size else 0
         if n_calib < 1:
             continue
-        stem = f"coverage-{algo}-{method}"
-        fig = plots.coverage_histogram(
+        draw(
+            f"coverage-{algo}-{method}",
+            plots.coverage_histogram,
             c["cell_coverage"],
             n_calib=n_calib,
             alpha=float(np.nanmean(c["alpha"])),
             weights=c["cell_visits"],
             fallback=c["cell_fallback"].astype(bool),
-            title=f"{rep.spec.env} {algo} {method}: per-cell coverage (median n = {n_calib})",
-            path=[folder / f"{stem}.png", folder / f"{stem}.svg"],
+            title=f"{env} {algo} {method}: per-cell coverage (median n = {n_calib})",
         )
-        plt.close(fig)
-        names.append(f"{stem}.png")
     return names
 
 
