@@ -9,7 +9,6 @@ outside the data area.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from os import PathLike
 from pathlib import Path
@@ -20,6 +19,7 @@ from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 from scipy.stats import beta as beta_dist
 
+from ccalib.calibration.conformal import conformal_k
 from ccalib.stats import iqm
 
 PathArg = str | PathLike[str] | Sequence[str | PathLike[str]] | None
@@ -199,7 +199,7 @@ def coverage_histogram(
     fb = np.zeros(cov.shape, bool) if fallback is None else np.asarray(fallback, dtype=bool)
     if w.shape != cov.shape or fb.shape != cov.shape or np.any(w < 0):
         raise ValueError("weights and fallback must match coverage's shape; weights >= 0")
-    k = math.ceil((n_calib + 1) * (1 - alpha))
+    k = int(conformal_k(int(n_calib), alpha))  # the calibrators' own k (float-safe ceil)
     # k > n: no finite conformal bound at this set size (the calibrators use the largest
     # score, DESIGN §3), so there is no Beta reference to draw
     ref = beta_dist(k, n_calib + 1 - k) if k <= n_calib else None

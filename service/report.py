@@ -223,7 +223,8 @@ def build_report(store: Store, name: str, artefacts: Any = None) -> ExperimentRe
     )
 
 
-def _fmt(x: float) -> str:
+def fmt_ratio(x: float) -> str:
+    """A ratio or CI bound for Markdown tables: 3 decimals, an em dash when undefined."""
     return "—" if x is None or not np.isfinite(x) else f"{x:.3f}"
 
 
@@ -261,7 +262,7 @@ def markdown(rep: ExperimentReport, figures: list[str]) -> str:
         if "p_improvement" in h:
             poi = f"{h['p_improvement']:.2f} ({h['p_lo']:.2f} – {h['p_hi']:.2f})"
         lines.append(
-            f"| {algo} | {method} | {_fmt(h['iqm'])} | {_fmt(h['ci_lo'])} – {_fmt(h['ci_hi'])} "
+            f"| {algo} | {method} | {fmt_ratio(h['iqm'])} | {fmt_ratio(h['ci_lo'])} – {fmt_ratio(h['ci_hi'])} "
             f"| {h['n_seeds']} | {poi} |"
         )
     lines += [
@@ -280,7 +281,7 @@ def markdown(rep: ExperimentReport, figures: list[str]) -> str:
         ]
         for r in g.itertuples():
             lines.append(
-                f"| {r.shift_value:g} | {_fmt(r.iqm)} | {_fmt(r.ci_lo)} – {_fmt(r.ci_hi)} | {r.n_seeds} |"
+                f"| {r.shift_value:g} | {fmt_ratio(r.iqm)} | {fmt_ratio(r.ci_lo)} – {fmt_ratio(r.ci_hi)} | {r.n_seeds} |"
             )
         lines.append("")
     lines += returns_table(rep)
@@ -460,6 +461,6 @@ def write_comparison(
              "|---|---|---|---|---|---|---|---|"]  # fmt: skip
     for r in df.itertuples():
         lines.append(f"| {r.experiment} | {r.env} | {r.physics} | {r.algo} | {r.method} | "
-                     f"{_fmt(r.iqm)} | {_fmt(r.ci_lo)} – {_fmt(r.ci_hi)} | {r.n_seeds} |")  # fmt: skip
+                     f"{fmt_ratio(r.iqm)} | {fmt_ratio(r.ci_lo)} – {fmt_ratio(r.ci_hi)} | {r.n_seeds} |")  # fmt: skip
     (folder / "comparison.md").write_text("\n".join(lines) + "\n")
     return df, folder / "comparison.md"

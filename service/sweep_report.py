@@ -16,7 +16,7 @@ import numpy as np
 import pandas as pd
 from sqlalchemy import select
 
-from service.report import _fmt
+from service.report import fmt_ratio
 from service.store import DONE, Store
 from service.sweep import SweepSpec, config_label, expand_search
 from service.sweep_models import Sweep, SweepTrial
@@ -117,8 +117,8 @@ def markdown(rep: SweepReport, figures: list[str]) -> str:
         row = r._asdict()
         seeds = "—" if pd.isna(row["n_seeds"]) else str(int(row["n_seeds"]))
         lines.append(
-            "| " + " | ".join(str(row[p]) for p in params) + f" | {_fmt(row['iqm'])} | "
-            f"{_fmt(row['ci_lo'])} – {_fmt(row['ci_hi'])} | {seeds} |"
+            "| " + " | ".join(str(row[p]) for p in params) + f" | {fmt_ratio(row['iqm'])} | "
+            f"{fmt_ratio(row['ci_lo'])} – {fmt_ratio(row['ci_hi'])} | {seeds} |"
         )
     lines += ["", *[f"![{f}]({f})" for f in figures]]
     return "\n".join(lines) + "\n"
