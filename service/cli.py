@@ -94,7 +94,8 @@ def _spec_or_exit(path: Path):  # noqa: ANN202
 
 def _execute(spec, ws, ray_address: str | None, num_cpus: int | None, progress: bool) -> int:  # noqa: ANN001
     from service.progress import ProgressDisplay
-    from service.report import build_report, job_failures, write_report
+    from service.queries import job_failures
+    from service.report import build_report, write_report
     from service.scheduler import Driver, init_ray
 
     store = ws.store()
@@ -329,7 +330,7 @@ def ratios(
     db: Db = None,
 ) -> None:
     """The per-seed improvement ratios of an experiment."""
-    from service.report import ratios_frame
+    from service.queries import ratios_frame
 
     ws = _workspace(workspace, db, None)
     store = ws.store()

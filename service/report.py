@@ -13,9 +13,14 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
-from sqlalchemy import select
 
-from service.models import Agent, Calibrator, Evaluation, ExperimentJob, Job, Ratio, Report
+from service.models import Report
+from service.queries import (
+    agents_frame,
+    coverage_arrays,
+    evaluations_frame,
+    ratios_frame,
+)
 from service.spec import ExperimentSpec
 from service.store import Store, utcnow
 
@@ -46,91 +51,6 @@ class ExperimentReport:
         return out
 
 
-def ratios_frame(store: Store, experiment_id: int) -> pd.DataFrame:
-    with store.session() as s:
-        rows = s.scalars(
-            select(Ratio)
-            .where(Ratio.experiment_id == experiment_id)
-            .order_by(Ratio.algo, Ratio.method, Ratio.seed, Ratio.shift_value)
-        )
-        cols = [
-            "env",
-            "algo",
-            "method",
-            "seed",
-            "shift_param",
-            "shift_value",
-            "mu_calibrated",
-            "mu_uncalibrated",
-            "r_min",
-            "ratio",
-            "below_r_min",
-        ]
-        return pd.DataFrame([{c: getattr(r, c) for c in cols} for r in rows], columns=cols)
-
-
-def agents_frame(store: Store, experiment_id: int, threshold: float) -> pd.DataFrame:
-    with store.session() as s:
-        keys = select(ExperimentJob.job_key).where(ExperimentJob.experiment_id == experiment_id)
-        rows = s.scalars(
-            select(Agent).where(Agent.job_key.in_(keys)).order_by(Agent.algo, Agent.seed)
-        )
-        data = [
-            {
-                "algo": a.algo,
-                "seed": a.seed,
-                "nominal_return": a.nominal_return,
-                "kept": a.nominal_return >= threshold,
-                "train_seconds": a.train_seconds,
-                "agent_key": a.job_key,
-            }
-            for a in rows
-        ]
-    return pd.DataFrame(
-        data, columns=["algo", "seed", "nominal_return", "kept", "train_seconds", "agent_key"]
-    )
-
-
-def evaluations_frame(store: Store, experiment_id: int) -> pd.DataFrame:
-    with store.session() as s:
-        links = {
-            link.job_key: link
-            for link in s.scalars(
-                select(ExperimentJob).where(ExperimentJob.experiment_id == experiment_id)
-            )
-        }
-        q = select(Evaluation, Agent).join(Agent, Agent.job_key == Evaluation.agent_key)
-        q = q.where(Evaluation.job_key.in_([k for k, v in links.items() if not v.skipped]))
-        data = []
-        for e, a in s.execute(q):
-            label = links[e.calibrator_key].label if e.calibrator_key else "uncalibrated"
-            data.append(
-                {
-                    "algo": a.algo,
-                    "seed": a.seed,
-                    "method": label,
-                    "shift_value": e.shift_value,
-                    "mean_return": e.mean_return,
-                    "std_return": e.std_return,
-                    "action_change": e.action_change,
-                    "fallback": e.fallback,
-                }
-            )
-    return pd.DataFrame(
-        data,
-        columns=[
-            "algo",
-            "seed",
-            "method",
-            "shift_value",
-            "mean_return",
-            "std_return",
-            "action_change",
-            "fallback",
-        ],
-    )
-
-
 def improvement_frame(ratios: pd.DataFrame, reps: int, level: float, seed: int) -> pd.DataFrame:
     """Probability that calibration improves the mean return (paired over seeds), overall."""
     from ccalib.stats import probability_of_improvement
@@ -150,37 +70,6 @@ def improvement_frame(ratios: pd.DataFrame, reps: int, level: float, seed: int) 
         rows.append({"algo": algo, "method": method, "p": float(poi.overall),
                      "p_lo": float(poi.overall_lo), "p_hi": float(poi.overall_hi)})  # fmt: skip
     return pd.DataFrame(rows, columns=["algo", "method", "p", "p_lo", "p_hi"])
-
-
-def coverage_arrays(
-    store: Store, experiment_id: int, artefacts: Any
-) -> dict[tuple[str, str], dict[str, np.ndarray]]:
-    """Per-cell coverage of every kept agent's calibrators, pooled per (algo, method)."""
-    out: dict[tuple[str, str], list[dict[str, np.ndarray]]] = {}
-    with store.session() as s:
-        links = {
-            link.job_key: link
-            for link in s.scalars(
-                select(ExperimentJob).where(ExperimentJob.experiment_id == experiment_id)
-            )
-        }
-        keys = [k for k, v in links.items() if not v.skipped]
-        q = select(Calibrator, Agent).join(Agent, Agent.job_key == Calibrator.agent_key)
-        for cal, agent in s.execute(q.where(Calibrator.job_key.in_(keys))):
-            path = artefacts.path(f"coverage/{cal.job_key}.npz")
-            if not path.exists():
-                continue
-            with np.load(path) as z:
-                arrays = {k: z[k] for k in z.files}
-            if arrays.get("cell_visits") is not None and arrays["cell_visits"].size:
-                arrays["alpha"] = np.asarray(cal.params.get("alpha", np.nan))
-                out.setdefault((agent.algo, links[cal.job_key].label or cal.method), []).append(
-                    arrays
-                )
-    return {
-        key: {k: np.concatenate([np.atleast_1d(a[k]) for a in items]) for k in items[0]}
-        for key, items in out.items()
-    }
 
 
 def build_report(store: Store, name: str, artefacts: Any = None) -> ExperimentReport:
@@ -420,15 +309,6 @@ def write_report(
     if tracker is not None:
         tracker.log_report(exp.id, rep.spec, headline, folder)
     return folder
-
-
-def job_failures(store: Store, experiment_id: int) -> list[tuple[str, str, str]]:
-    with store.session() as s:
-        keys = select(ExperimentJob.job_key).where(ExperimentJob.experiment_id == experiment_id)
-        rows = s.scalars(
-            select(Job).where(Job.key.in_(keys), Job.status.in_(["failed", "blocked"]))
-        )
-        return [(j.kind, j.key, j.error or "") for j in rows]
 
 
 def comparison_frame(reports: list[ExperimentReport]) -> pd.DataFrame:

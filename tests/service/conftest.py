@@ -71,7 +71,7 @@ def db_url(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[str]:
 @pytest.fixture(scope="session")
 def tiny_run(ray_local: None, tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     """The tiny experiment, run once per session, uninterrupted, on SQLite with MLflow."""
-    from service.report import ratios_frame
+    from service.queries import ratios_frame
     from service.scheduler import Driver
     from service.spec import parse_spec
     from service.workspace import Workspace

@@ -12,7 +12,8 @@ from sqlalchemy import select
 from tiny_spec import TINY_SPEC
 
 from service.models import Evaluation, Job
-from service.report import build_report, ratios_frame, write_report
+from service.queries import ratios_frame
+from service.report import build_report, write_report
 from service.scheduler import Driver
 from service.spec import parse_spec
 from service.workspace import Workspace

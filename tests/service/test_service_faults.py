@@ -22,8 +22,8 @@ from sqlalchemy import select
 from tiny_spec import TINY_SPEC
 
 from service.models import Agent, Job
+from service.queries import ratios_frame
 from service.query import run_query
-from service.report import ratios_frame
 from service.scheduler import Driver
 from service.spec import parse_spec
 from service.workspace import Workspace

@@ -220,7 +220,7 @@ def test_ratios_at_r_min_are_flagged_not_fatal(db_url: str) -> None:
     """An uncalibrated mean return equal to r_min (MountainCar: -200, the goal never reached)
     makes the ratio undefined: it is stored as NULL and flagged, and the rest is computed."""
     from service.models import Calibrator, Evaluation
-    from service.report import ratios_frame
+    from service.queries import ratios_frame
     from service.results import refresh_ratios
     from service.store import upsert
 

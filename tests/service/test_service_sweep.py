@@ -23,7 +23,7 @@ from tiny_spec import TINY_SPEC
 
 from ccalib.stats import headline, improvement_ratio
 from service.models import Agent
-from service.report import ratios_frame
+from service.queries import ratios_frame
 from service.spec import SpecError
 from service.store import Store
 from service.sweep import (

@@ -1,0 +1,178 @@
+"""The read layer: what the scheduler, sweeps, reports and the CLI read from the results
+database, as DataFrames and plain dicts. Nothing here writes.
+
+Every function takes a :class:`~service.store.Store` and an experiment id (or job keys) and
+returns data; statistics, Markdown, figures and MLflow logging happen elsewhere.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import pandas as pd
+from sqlalchemy import select
+
+from service.artefacts import ArtefactStore
+from service.models import Agent, Calibrator, Evaluation, ExperimentJob, Job, Ratio
+from service.store import Store
+
+
+def ratios_frame(store: Store, experiment_id: int) -> pd.DataFrame:
+    with store.session() as s:
+        rows = s.scalars(
+            select(Ratio)
+            .where(Ratio.experiment_id == experiment_id)
+            .order_by(Ratio.algo, Ratio.method, Ratio.seed, Ratio.shift_value)
+        )
+        cols = [
+            "env",
+            "algo",
+            "method",
+            "seed",
+            "shift_param",
+            "shift_value",
+            "mu_calibrated",
+            "mu_uncalibrated",
+            "r_min",
+            "ratio",
+            "below_r_min",
+        ]
+        return pd.DataFrame([{c: getattr(r, c) for c in cols} for r in rows], columns=cols)
+
+
+def agents_frame(store: Store, experiment_id: int, threshold: float) -> pd.DataFrame:
+    with store.session() as s:
+        keys = select(ExperimentJob.job_key).where(ExperimentJob.experiment_id == experiment_id)
+        rows = s.scalars(
+            select(Agent).where(Agent.job_key.in_(keys)).order_by(Agent.algo, Agent.seed)
+        )
+        data = [
+            {
+                "algo": a.algo,
+                "seed": a.seed,
+                "nominal_return": a.nominal_return,
+                "kept": a.nominal_return >= threshold,
+                "train_seconds": a.train_seconds,
+                "agent_key": a.job_key,
+            }
+            for a in rows
+        ]
+    return pd.DataFrame(
+        data, columns=["algo", "seed", "nominal_return", "kept", "train_seconds", "agent_key"]
+    )
+
+
+def evaluations_frame(store: Store, experiment_id: int) -> pd.DataFrame:
+    with store.session() as s:
+        links = {
+            link.job_key: link
+            for link in s.scalars(
+                select(ExperimentJob).where(ExperimentJob.experiment_id == experiment_id)
+            )
+        }
+        q = select(Evaluation, Agent).join(Agent, Agent.job_key == Evaluation.agent_key)
+        q = q.where(Evaluation.job_key.in_([k for k, v in links.items() if not v.skipped]))
+        data = []
+        for e, a in s.execute(q):
+            label = links[e.calibrator_key].label if e.calibrator_key else "uncalibrated"
+            data.append(
+                {
+                    "algo": a.algo,
+                    "seed": a.seed,
+                    "method": label,
+                    "shift_value": e.shift_value,
+                    "mean_return": e.mean_return,
+                    "std_return": e.std_return,
+                    "action_change": e.action_change,
+                    "fallback": e.fallback,
+                }
+            )
+    return pd.DataFrame(
+        data,
+        columns=[
+            "algo",
+            "seed",
+            "method",
+            "shift_value",
+            "mean_return",
+            "std_return",
+            "action_change",
+            "fallback",
+        ],
+    )
+
+
+def coverage_arrays(
+    store: Store, experiment_id: int, artefacts: Any
+) -> dict[tuple[str, str], dict[str, np.ndarray]]:
+    """Per-cell coverage of every kept agent's calibrators, pooled per (algo, method)."""
+    out: dict[tuple[str, str], list[dict[str, np.ndarray]]] = {}
+    with store.session() as s:
+        links = {
+            link.job_key: link
+            for link in s.scalars(
+                select(ExperimentJob).where(ExperimentJob.experiment_id == experiment_id)
+            )
+        }
+        keys = [k for k, v in links.items() if not v.skipped]
+        q = select(Calibrator, Agent).join(Agent, Agent.job_key == Calibrator.agent_key)
+        for cal, agent in s.execute(q.where(Calibrator.job_key.in_(keys))):
+            path = artefacts.path(f"coverage/{cal.job_key}.npz")
+            if not path.exists():
+                continue
+            with np.load(path) as z:
+                arrays = {k: z[k] for k in z.files}
+            if arrays.get("cell_visits") is not None and arrays["cell_visits"].size:
+                arrays["alpha"] = np.asarray(cal.params.get("alpha", np.nan))
+                out.setdefault((agent.algo, links[cal.job_key].label or cal.method), []).append(
+                    arrays
+                )
+    return {
+        key: {k: np.concatenate([np.atleast_1d(a[k]) for a in items]) for k in items[0]}
+        for key, items in out.items()
+    }
+
+
+def job_failures(store: Store, experiment_id: int) -> list[tuple[str, str, str]]:
+    with store.session() as s:
+        keys = select(ExperimentJob.job_key).where(ExperimentJob.experiment_id == experiment_id)
+        rows = s.scalars(
+            select(Job).where(Job.key.in_(keys), Job.status.in_(["failed", "blocked"]))
+        )
+        return [(j.kind, j.key, j.error or "") for j in rows]
+
+
+def kept_agents(store: Store, experiment_id: int, threshold: float, algo: str) -> pd.DataFrame:
+    """The experiment's ``algo`` agents that pass the seed filter, by seed (same columns as
+    :func:`agents_frame`)."""
+    frame = agents_frame(store, experiment_id, threshold)
+    return frame[(frame["algo"] == algo) & frame["kept"]].sort_values("seed")
+
+
+def model_input(store: Store, art: ArtefactStore, agent_key: str) -> dict[str, Any]:
+    """A trained agent as the workers take it: model bytes and identity."""
+    with store.session() as s:
+        agent = s.get(Agent, agent_key)
+        if agent is None:
+            raise KeyError(f"agent {agent_key} is not in {store.url}")
+        return {
+            "bytes": art.read(agent.model_uri),
+            "env": agent.env,
+            "algo": agent.algo,
+            "seed": agent.seed,
+            "hparams": agent.hyperparameters,
+        }
+
+
+def calibrator_input(store: Store, art: ArtefactStore, calibrator_key: str) -> dict[str, Any]:
+    """A fitted calibrator as the workers take it: method, params and its files' bytes."""
+    with store.session() as s:
+        cal = s.get(Calibrator, calibrator_key)
+        if cal is None:
+            raise KeyError(f"calibrator {calibrator_key} is not in {store.url}")
+        return {
+            "method": cal.method,
+            "params": cal.params,
+            "files": art.read_dir(cal.artefact_uri),
+        }
