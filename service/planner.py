@@ -1,44 +1,15 @@
-"""Expand an experiment spec into a DAG of content-keyed jobs (DESIGN.md §2).
-
-    train(env, physics, algo, hparams, seed)
-      └─ calibrate(agent, method params, n_transitions, calib_seed)
-    evaluate(agent, calibrator or none, shift grid, episodes, eval_seed)
-
-A job's key is the SHA-256 of the canonical JSON of everything that determines its output,
-including its parents' keys and :data:`ccalib.SEMANTICS_VERSION`: the same work is never done
-twice, across runs and across experiments.
-"""
+"""Expand an experiment spec into a DAG of content-keyed jobs (:mod:`service.jobs`)."""
 
 from __future__ import annotations
 
-import hashlib
-from dataclasses import dataclass, field
 from typing import Any
 
-from ccalib import SEMANTICS_VERSION
-from service.spec import ExperimentSpec, canonical_json, method_label
+from service.jobs import PlannedJob, job_key
+from service.spec import ExperimentSpec, method_label
 
+__all__ = ["PlannedJob", "calibrator_params", "job_key", "plan"]
 
-@dataclass(frozen=True)
-class PlannedJob:
-    key: str
-    kind: str  # train | calibrate | evaluate
-    payload: dict[str, Any]
-    parents: tuple[str, ...] = ()
-    # experiment-level facts that are not part of the job's identity
-    label: str | None = None
-    meta: dict[str, Any] = field(default_factory=dict)
-
-
-def job_key(kind: str, payload: dict[str, Any]) -> str:
-    ident = {"kind": kind, "semantics": SEMANTICS_VERSION, "payload": payload}
-    return hashlib.sha256(canonical_json(ident).encode()).hexdigest()
-
-
-def _job(
-    kind: str, payload: dict[str, Any], parents: tuple[str, ...] = (), **kw: Any
-) -> PlannedJob:
-    return PlannedJob(job_key(kind, payload), kind, payload, parents, **kw)
+_job = PlannedJob.make
 
 
 def calibrator_params(method: Any) -> dict[str, Any]:

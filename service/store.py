@@ -20,8 +20,8 @@ from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.engine import make_url
 from sqlalchemy.orm import Session, sessionmaker
 
+from service.jobs import PlannedJob
 from service.models import Base, Experiment, ExperimentJob, Job, JobDependency
-from service.planner import PlannedJob
 
 MIGRATIONS = Path(__file__).resolve().parent.parent / "migrations"
 DONE, PENDING, RUNNING, FAILED, BLOCKED = "done", "pending", "running", "failed", "blocked"

@@ -11,7 +11,7 @@ import pytest
 from sqlalchemy import inspect, select, text
 
 from service.models import Agent, Job
-from service.planner import PlannedJob, job_key
+from service.jobs import PlannedJob, job_key
 from service.query import ReadOnlyError, run_query
 from service.store import BLOCKED, DONE, PENDING, RUNNING, Store, current_revision, make_engine
 
