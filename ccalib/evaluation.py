@@ -5,11 +5,13 @@ All ``len(values) * episodes`` episodes of a policy run as one batch of a
 loop is over time steps. Episode ``i`` at shift value index ``v`` starts from the reset seed
 ``episode_seed(seed, v, i)`` for every policy (common random numbers, DESIGN §5), so two
 identical policies get identical returns and differences between policies are paired.
+Every simulator an evaluation starts is closed before it returns, also when it raises.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
+from contextlib import ExitStack
 from dataclasses import dataclass
 
 import numpy as np
@@ -65,14 +67,25 @@ def paired_seeds(seed: int, n_values: int, episodes: int) -> np.ndarray:
 
 
 def _start_sims(
-    n_sims: int, env_id: str, param: str, grid: np.ndarray, episodes: int, seed: int, physics: str
+    stack: ExitStack,
+    n_sims: int,
+    env_id: str,
+    param: str,
+    grid: np.ndarray,
+    episodes: int,
+    seed: int,
+    physics: str,
 ) -> list[EpisodeSim]:
-    """``n_sims`` simulators, each queued with the same V * E paired episodes."""
+    """``n_sims`` simulators, each queued with the same V * E paired episodes.
+
+    Each is entered on ``stack`` as soon as it exists, so closing the stack closes every
+    simulator started so far (also when a later one fails to start).
+    """
     seeds = paired_seeds(seed, grid.shape[0], episodes)
     values = np.repeat(grid, episodes)
     sims = []
     for _ in range(n_sims):
-        sim = make_sim(env_id, physics)
+        sim = stack.enter_context(make_sim(env_id, physics))
         sim.begin(seeds, {param: values})
         sims.append(sim)
     return sims
@@ -104,14 +117,15 @@ def evaluate(
     """
     grid = _check_grid(env_id, param, values)
     episodes = _check_count("episodes", episodes)
-    (sim,) = _start_sims(1, env_id, param, grid, episodes, seed, physics)
     returns = np.zeros(grid.shape[0] * episodes)
-    while not sim.finished:
-        ids = sim.ids
-        actions = _check_policy_actions(policy(sim.obs), ids.shape[0], sim.n_actions)
-        _, rewards, terminated, truncated = sim.step(actions)
-        returns[ids] += rewards
-        sim.retire(terminated | truncated)
+    with ExitStack() as stack:
+        (sim,) = _start_sims(stack, 1, env_id, param, grid, episodes, seed, physics)
+        while not sim.finished:
+            ids = sim.ids
+            actions = _check_policy_actions(policy(sim.obs), ids.shape[0], sim.n_actions)
+            _, rewards, terminated, truncated = sim.step(actions)
+            returns[ids] += rewards
+            sim.retire(terminated | truncated)
     return returns.reshape(grid.shape[0], episodes)
 
 
@@ -196,14 +210,43 @@ def evaluate_q_policies(
     for name, cal in zip(names, cals, strict=True):
         if cal is not None and not isinstance(cal, Calibrator):
             raise ValueError(f"calibrators[{name!r}] is not a Calibrator (got {type(cal)!r})")
-    n_values, n_total = grid.shape[0], grid.shape[0] * episodes
-    sims = _start_sims(len(names), env_id, param, grid, episodes, seed, physics)
+    n_values = grid.shape[0]
+    with ExitStack() as stack:
+        sims = _start_sims(stack, len(names), env_id, param, grid, episodes, seed, physics)
+        returns, lengths, tallies = _run_paired(q_fn, cals, sims, episodes, n_values, gamma)
+
+    out = {}
+    for p, name in enumerate(names):
+        change, fb = tallies[p].fractions()
+        out[name] = PolicyEvaluation(
+            returns=returns[p].reshape(n_values, episodes),
+            lengths=lengths[p].reshape(n_values, episodes),
+            action_change=change,
+            fallback=fb,
+        )
+    return out
+
+
+def _run_paired(
+    q_fn: QFunction,
+    cals: list[Calibrator | None],
+    sims: list[EpisodeSim],
+    episodes: int,
+    n_values: int,
+    gamma: float,
+) -> tuple[np.ndarray, np.ndarray, list[_Tally]]:
+    """Step policy ``p`` (greedy under ``cals[p]``) on ``sims[p]`` until every sim finishes.
+
+    Returns ``returns`` (P, V * E) float64, ``lengths`` (P, V * E) int64 (queue order) and
+    the P per-policy tallies; see :func:`evaluate_q_policies`.
+    """
+    n_policies, n_total = len(sims), n_values * episodes
     n_actions = sims[0].n_actions
     adaptive = [isinstance(c, AdaptiveCalibrator) for c in cals]
     online = [c.start(n_values) if isinstance(c, AdaptiveCalibrator) else None for c in cals]
-    returns = np.zeros((len(names), n_total))
-    lengths = np.zeros((len(names), n_total), dtype=np.int64)
-    tallies = [_Tally(n_values) for _ in names]
+    returns = np.zeros((n_policies, n_total))
+    lengths = np.zeros((n_policies, n_total), dtype=np.int64)
+    tallies = [_Tally(n_values) for _ in range(n_policies)]
 
     while not all(s.finished for s in sims):
         running = [p for p, s in enumerate(sims) if not s.finished]
@@ -231,17 +274,7 @@ def evaluate_q_policies(
             steps.append((p, obs[j], actions, q, next_obs, rewards, terminated, groups))
             sim.retire(terminated | truncated)
         _update_adaptive(q_fn, n_actions, gamma, cals, online, adaptive, steps)
-
-    out = {}
-    for p, name in enumerate(names):
-        change, fb = tallies[p].fractions()
-        out[name] = PolicyEvaluation(
-            returns=returns[p].reshape(n_values, episodes),
-            lengths=lengths[p].reshape(n_values, episodes),
-            action_change=change,
-            fallback=fb,
-        )
-    return out
+    return returns, lengths, tallies
 
 
 def _update_adaptive(

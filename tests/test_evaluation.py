@@ -5,9 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from gymnasium.vector import SyncVectorEnv
 
+import ccalib.evaluation
 from ccalib.calibration.base import AdaptiveCalibrator, Calibrator
-from ccalib.envs import make_env, thesis_grid
+from ccalib.envs import EpisodeSim, make_env, make_sim, sim_lunarlander, thesis_grid
 from ccalib.evaluation import evaluate, evaluate_q_policies, greedy, paired_seeds
 
 torch.set_num_threads(1)
@@ -213,3 +215,78 @@ def test_bad_policy_and_q_fn_outputs():
         evaluate_q_policies(lambda o: o, {"u": None}, "CartPole-v1", "length", [0.5], 2, 0)
     with pytest.raises(ValueError, match="calibrators is empty"):
         evaluate_q_policies(make_q_fn(4, 2), {}, "CartPole-v1", "length", [0.5], 2, 0)
+
+
+@pytest.fixture
+def vector_envs(monkeypatch: pytest.MonkeyPatch) -> list[SyncVectorEnv]:
+    """Every SyncVectorEnv the LunarLander simulator builds during the test."""
+    made: list[SyncVectorEnv] = []
+
+    class Recording(SyncVectorEnv):
+        def __init__(self, *args, **kwargs) -> None:
+            super().__init__(*args, **kwargs)
+            made.append(self)
+
+    monkeypatch.setattr(sim_lunarlander, "SyncVectorEnv", Recording)
+    return made
+
+
+@pytest.fixture
+def started(monkeypatch: pytest.MonkeyPatch) -> list[tuple[EpisodeSim, list[int]]]:
+    """(sim, close-call log) of every simulator ccalib.evaluation makes during the test."""
+    made: list[tuple[EpisodeSim, list[int]]] = []
+
+    def recording_make_sim(env_id: str, physics: str = "consistent") -> EpisodeSim:
+        sim, calls = make_sim(env_id, physics), []
+        close = sim.close
+
+        def counted_close() -> None:
+            calls.append(1)
+            close()
+
+        sim.close = counted_close  # type: ignore[method-assign]
+        made.append((sim, calls))
+        return sim
+
+    monkeypatch.setattr(ccalib.evaluation, "make_sim", recording_make_sim)
+    return made
+
+
+def test_lunarlander_evaluations_close_their_vector_envs(vector_envs):
+    q_fn = make_q_fn(8, 4)
+    evaluate(greedy(q_fn), "LunarLander-v3", "gravity", [-12.0], 1, 0)
+    evaluate_q_policies(q_fn, {"u": None, "v": None}, "LunarLander-v3", "gravity", [-3.0], 1, 0)
+    assert len(vector_envs) == 3 and all(v.closed for v in vector_envs)
+
+
+def test_lunarlander_evaluation_closes_on_policy_error(vector_envs):
+    def failing(obs: np.ndarray) -> np.ndarray:
+        raise RuntimeError("policy failed")
+
+    with pytest.raises(RuntimeError, match="policy failed"):
+        evaluate(failing, "LunarLander-v3", "gravity", [-12.0], 1, 0)
+    assert len(vector_envs) == 1 and vector_envs[0].closed
+
+
+def test_every_started_sim_is_closed_once(started):
+    evaluate(balance, "CartPole-v1", "length", [0.5, 1.0], 2, 0)
+    cals = {"u": None, "h": HalfPlaneCalibrator(), "a": OnlineQuantile()}
+    evaluate_q_policies(make_q_fn(4, 2), cals, "CartPole-v1", "length", [0.5], 2, 0)
+    assert len(started) == 4 and all(calls == [1] for _, calls in started)
+
+
+def test_sims_are_closed_when_evaluation_fails(started):
+    n_calls = 0
+
+    def q_fn(obs: np.ndarray) -> np.ndarray:
+        nonlocal n_calls
+        n_calls += 1
+        if n_calls == 3:
+            raise RuntimeError("q_fn failed")
+        return np.zeros((obs.shape[0], 2))
+
+    with pytest.raises(RuntimeError, match="q_fn failed"):
+        evaluate_q_policies(q_fn, {"u": None, "v": None}, "CartPole-v1", "length", [0.5], 2, 0)
+    with pytest.raises(ValueError, match="integer array"):
+        evaluate(lambda o: o[:, 0], "CartPole-v1", "length", [0.5], 2, 0)
+    assert len(started) == 3 and all(calls == [1] for _, calls in started)

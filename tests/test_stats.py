@@ -23,6 +23,7 @@ from ccalib.stats import (
     seed_filter,
     summarise,
 )
+from ccalib.stats import bootstrap as stats_bootstrap
 
 
 def _trim(a: np.ndarray, axis: int = -1) -> np.ndarray:
@@ -36,7 +37,15 @@ def _headline_scipy(*cols: np.ndarray, axis: int = -1) -> np.ndarray:
 
 def _chunk(x: np.ndarray) -> int:
     """The resample batch ccalib uses for data of this shape (to share scipy's stream)."""
-    return max(1, stats._CHUNK_ELEMENTS // x.size)
+    return max(1, stats_bootstrap._CHUNK_ELEMENTS // x.size)
+
+
+def test_package_re_exports_its_api():
+    # DESIGN: ``from ccalib.stats import improvement_ratio, iqm, bootstrap_ci`` etc.
+    for name in stats.__all__:
+        assert getattr(stats, name) is not None, name
+    assert stats.bootstrap_ci.__module__ == "ccalib.stats.intervals"
+    assert stats._CHUNK_ELEMENTS == stats_bootstrap._CHUNK_ELEMENTS
 
 
 @pytest.fixture

@@ -14,6 +14,9 @@
 
 SB3 defaults that change the learned weights (``tau``, ``max_grad_norm``,
 ``exploration_initial_eps``) are spelled out so a job's content key pins them.
+
+The env ids are :data:`ccalib.envs.ENV_IDS` (re-exported here); every table below has one
+entry per env id.
 """
 
 from __future__ import annotations
@@ -23,8 +26,20 @@ import math
 from collections.abc import Mapping
 from typing import Any
 
+from ccalib.envs.specs import ENV_IDS, check_env_id
+
+__all__ = [
+    "ALGOS",
+    "ENV_IDS",
+    "PRESETS",
+    "PRESET_NAMES",
+    "REWARD_THRESHOLDS",
+    "R_MIN",
+    "resolve_hparams",
+    "validate_hparams",
+]
+
 ALGOS: tuple[str, ...] = ("dqn", "ddqn", "cql")
-ENV_IDS: tuple[str, ...] = ("Acrobot-v1", "CartPole-v1", "LunarLander-v3", "MountainCar-v0")
 PRESET_NAMES: tuple[str, ...] = ("thesis", "zoo")
 
 # Thesis Table B.3: reward threshold for keeping a seed, and r_min of the improvement ratio.
@@ -118,8 +133,25 @@ _SB3_FIXED: dict[str, Any] = {
 }
 
 
+def _check_tables_cover_env_ids() -> None:
+    """Every per-env table has exactly one entry per :data:`ccalib.envs.ENV_IDS` id."""
+    tables: dict[str, Mapping[str, object]] = {
+        "REWARD_THRESHOLDS": REWARD_THRESHOLDS,
+        "R_MIN": R_MIN,
+        "_TABLE_B1": _TABLE_B1,
+        "_CQL_BETA": _CQL_BETA,
+    }
+    for name, table in tables.items():
+        if set(table) != set(ENV_IDS):
+            raise RuntimeError(
+                f"presets table {name} covers {sorted(table)}, not ccalib.envs.ENV_IDS "
+                f"{list(ENV_IDS)}"
+            )
+
+
 def _build_presets() -> dict[str, dict[str, dict[str, dict[str, Any]]]]:
     """Expand the tables into ``{preset: {env_id: {algo: hparams}}}``."""
+    _check_tables_cover_env_ids()
     presets: dict[str, dict[str, dict[str, dict[str, Any]]]] = {}
     for preset in PRESET_NAMES:
         presets[preset] = {}
@@ -237,8 +269,8 @@ def _check_algo(algo: str) -> None:
 
 
 def _check_env(env_id: str) -> None:
-    if env_id not in ENV_IDS:
-        raise ValueError(f"env_id={env_id!r} is unknown; allowed: {list(ENV_IDS)}")
+    """Raise ValueError unless ``env_id`` is one of :data:`ccalib.envs.ENV_IDS`."""
+    check_env_id(env_id)
 
 
 def resolve_hparams(

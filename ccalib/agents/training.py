@@ -27,10 +27,10 @@ from stable_baselines3.common.save_util import load_from_zip_file
 
 from ccalib.agents.algorithms import ALGO_CLASSES
 from ccalib.agents.presets import _check_algo, _check_env, validate_hparams
+from ccalib.envs.specs import check_physics
 
 QFn = Callable[[np.ndarray], np.ndarray]
 EnvFactory = Callable[[str, str], gym.Env]
-PHYSICS: tuple[str, ...] = ("consistent", "reference")
 
 
 class MemoryWriter(KVWriter):
@@ -230,11 +230,6 @@ def _check_spaces(data: Mapping[str, Any], env_id: str) -> None:
             )
 
 
-def _check_physics(physics: str) -> None:
-    if physics not in PHYSICS:
-        raise ValueError(f"physics={physics!r} is unknown; allowed: {list(PHYSICS)}")
-
-
 def build_model(env: gym.Env, algo: str, seed: int, hparams: Mapping[str, Any]) -> DQN:
     """Construct the SB3 model of ``algo`` on ``env`` from validated ``hparams``, CPU, seeded."""
     hp = dict(hparams)
@@ -291,7 +286,7 @@ def train(
     """
     _check_env(env_id)
     _check_algo(algo)
-    _check_physics(physics)
+    check_physics(physics)  # one of ccalib.envs.PHYSICS_MODES
     if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
         raise ValueError(f"seed={seed!r} is invalid; allowed: an integer >= 0")
     if isinstance(log_interval, bool) or not isinstance(log_interval, int) or log_interval < 1:

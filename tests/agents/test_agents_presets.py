@@ -9,6 +9,7 @@ from pathlib import Path
 
 import pytest
 
+from ccalib import envs
 from ccalib.agents import ALGOS, ENV_IDS, PRESETS, R_MIN, REWARD_THRESHOLDS, resolve_hparams
 from ccalib.agents.presets import validate_hparams
 
@@ -138,6 +139,16 @@ def test_overrides_win_and_result_is_plain_json_and_a_copy() -> None:
         resolve_hparams("CartPole-v1", "dqn", overrides={"total_timesteps": 1e4})["total_timesteps"]
         == 10_000
     )
+
+
+def test_env_ids_are_the_single_ccalib_envs_definition() -> None:
+    assert ENV_IDS is envs.ENV_IDS
+    for preset in PRESETS.values():
+        assert tuple(preset) == envs.ENV_IDS  # presets follow the envs' order
+    assert set(R_MIN) == set(REWARD_THRESHOLDS) == set(envs.ENV_IDS)
+    # the rejection lists exactly the ids the rest of ccalib accepts
+    with pytest.raises(ValueError, match=re.escape(f"allowed: {list(envs.ENV_IDS)}")):
+        resolve_hparams("Pong-v5", "dqn")
 
 
 @pytest.mark.parametrize(

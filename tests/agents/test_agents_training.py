@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import io
+import re
 import zipfile
 
 import gymnasium as gym
@@ -12,6 +13,7 @@ import torch as th
 from stable_baselines3 import DQN
 from stable_baselines3.common.callbacks import BaseCallback
 
+from ccalib import envs
 from ccalib.agents import (
     ALGOS,
     CQLDQN,
@@ -164,6 +166,12 @@ def test_train_rejects_bad_input(kwargs: dict, fragment: str) -> None:
     }
     with pytest.raises(ValueError, match=fragment.replace("(", r"\(")):
         train(**{**args, **kwargs})
+
+
+def test_train_accepts_exactly_the_envs_physics_modes() -> None:
+    hparams = tiny("CartPole-v1", "dqn")
+    with pytest.raises(ValueError, match=re.escape(f"allowed: {list(envs.PHYSICS_MODES)}")):
+        train("CartPole-v1", "dqn", 0, hparams, physics="exact")
 
 
 @pytest.mark.parametrize("algo", ALGOS)

@@ -121,13 +121,12 @@ def test_lunarlander_vector_sim_matches_single_env():
         "gravity": np.array([-12.0, -4.0, -19.5]),
         "main_engine_power": np.array([13, 9, 20.0]),
     }
-    sim = make_sim("LunarLander-v3")
-    sim.begin(seeds, params, capacity=2)  # the third episode reuses a finished sub-env
-    envs, first = _single_envs("LunarLander-v3", "consistent", params, seeds)
-    np.testing.assert_array_equal(sim.obs, first[:2])
-    record = _compare(sim, envs, rng.integers(0, 4, (3, 1000)))
+    with make_sim("LunarLander-v3") as sim:
+        sim.begin(seeds, params, capacity=2)  # the third episode reuses a finished sub-env
+        envs, first = _single_envs("LunarLander-v3", "consistent", params, seeds)
+        np.testing.assert_array_equal(sim.obs, first[:2])
+        record = _compare(sim, envs, rng.integers(0, 4, (3, 1000)))
     assert sorted(record) == [0, 1, 2]
-    sim.close()
 
 
 def test_bad_actions_and_seeds():

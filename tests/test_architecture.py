@@ -1,0 +1,154 @@
+"""The import graph of ccalib, workers and service, read from the source (no import is run).
+
+- imports go only in the direction service -> workers -> ccalib (docs/architecture.md);
+- ccalib imports no Ray, MLflow or SQL library, so the science runs without the service;
+- no import cycle anywhere, lazy (function-level) imports included: a lazy import that
+  breaks a cycle is still a cycle;
+- no module over ~500 lines (one job per module).
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+PACKAGES = ("ccalib", "workers", "service")
+LAYER = {"ccalib": 0, "workers": 1, "service": 2}
+MAX_LINES = 500
+SERVICE_ONLY_LIBRARIES = ("ray", "mlflow", "sqlalchemy", "alembic", "psycopg")
+
+
+def _module_name(path: Path) -> str:
+    parts = list(path.relative_to(ROOT).with_suffix("").parts)
+    if parts[-1] == "__init__":
+        parts.pop()
+    return ".".join(parts)
+
+
+def _modules() -> dict[str, Path]:
+    return {
+        _module_name(p): p
+        for pkg in PACKAGES
+        for p in sorted((ROOT / pkg).rglob("*.py"))
+        if "__pycache__" not in p.parts
+    }
+
+
+MODULES = _modules()
+
+
+def _resolve(module: str, name: str | None, level: int, importer: str) -> str:
+    """The project module an import statement loads (``from a.b import c`` loads ``a.b.c``
+    when that is a module, else ``a.b``)."""
+    if level:
+        base = importer.split(".")
+        is_package = MODULES[importer].name == "__init__.py"
+        base = base[: len(base) - level + (1 if is_package else 0)]
+        module = ".".join(base + ([module] if module else []))
+    if name and f"{module}.{name}" in MODULES:
+        return f"{module}.{name}"
+    return module
+
+
+def imports_of(module: str) -> dict[str, int]:
+    """Every module ``module`` imports (top level or inside functions) -> first line number."""
+    tree = ast.parse(MODULES[module].read_text())
+    out: dict[str, int] = {}
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            for alias in node.names:
+                out.setdefault(alias.name, node.lineno)
+        elif isinstance(node, ast.ImportFrom):
+            for alias in node.names:
+                target = _resolve(node.module or "", alias.name, node.level, module)
+                out.setdefault(target, node.lineno)
+    return out
+
+
+def _project_edges() -> dict[str, set[str]]:
+    edges: dict[str, set[str]] = {}
+    for module in MODULES:
+        targets = set()
+        for target in imports_of(module):
+            # `import a.b.c` loads a.b.c; keep the longest prefix that is a project module
+            while target and target not in MODULES:
+                target = target.rpartition(".")[0]
+            if target and target != module:
+                targets.add(target)
+        edges[module] = targets
+    return edges
+
+
+def test_the_modules_are_found() -> None:
+    assert {"ccalib", "workers", "service"} <= set(MODULES)
+    assert len(MODULES) > 30
+
+
+def test_imports_go_from_service_to_workers_to_ccalib() -> None:
+    wrong = [
+        f"{module} imports {target}"
+        for module, targets in _project_edges().items()
+        for target in targets
+        if LAYER[target.split(".")[0]] > LAYER[module.split(".")[0]]
+    ]
+    assert not wrong, "imports against the layer order:\n" + "\n".join(sorted(wrong))
+
+
+def test_ccalib_needs_no_service_library() -> None:
+    wrong = [
+        f"{module}:{line} imports {target}"
+        for module in MODULES
+        if module.split(".")[0] == "ccalib"
+        for target, line in imports_of(module).items()
+        if target.split(".")[0] in SERVICE_ONLY_LIBRARIES
+    ]
+    assert not wrong, "\n".join(wrong)
+
+
+def find_cycle(edges: dict[str, set[str]]) -> list[str] | None:
+    """One import cycle as a list of modules (first == last), or None."""
+    colour: dict[str, int] = {}  # 1 on the stack, 2 finished
+    stack: list[str] = []
+
+    def visit(node: str) -> list[str] | None:
+        colour[node] = 1
+        stack.append(node)
+        for nxt in sorted(edges.get(node, ())):
+            if colour.get(nxt) == 1:
+                return stack[stack.index(nxt) :] + [nxt]
+            if nxt not in colour:
+                found = visit(nxt)
+                if found:
+                    return found
+        stack.pop()
+        colour[node] = 2
+        return None
+
+    for node in sorted(edges):
+        if node not in colour:
+            found = visit(node)
+            if found:
+                return found
+    return None
+
+
+def test_find_cycle_finds_one() -> None:
+    assert find_cycle({"a": {"b"}, "b": {"c"}, "c": {"a"}}) == ["a", "b", "c", "a"]
+    assert find_cycle({"a": {"b"}, "b": {"c"}, "c": set()}) is None
+
+
+def test_no_import_cycles() -> None:
+    edges = _project_edges()
+    # a package's __init__ importing its own submodules is how packages export names; a
+    # submodule importing its package's __init__ back would close a cycle and is counted
+    cycle = find_cycle(edges)
+    assert cycle is None, "import cycle: " + " -> ".join(cycle or [])
+
+
+@pytest.mark.parametrize("module", sorted(MODULES))
+def test_module_size(module: str) -> None:
+    lines = len(MODULES[module].read_text().splitlines())
+    assert lines <= MAX_LINES, f"{MODULES[module]} has {lines} lines (at most {MAX_LINES})"
