@@ -226,7 +226,7 @@ def run(quick: bool) -> None:
         "CC-NN: alpha 0.1, k 50, cut-off quantile 0.9, default index (`auto` = "
         f"`{DEFAULT_INDEX}`, chosen from the index table). Overhead = offsets time / DQN time. "
         "Naive CC-DISC: forward pass + per-state, per-action Python dict lookups. "
-        "Targets (DESIGN §8): CC-DISC <= +10 %, CC-NN <= +100 % on batched selection.",
+        "Targets (docs/architecture.md, performance): CC-DISC <= +10 %, CC-NN <= +100 % on batched selection.",
         "",
     ]
     data_default = {

@@ -102,7 +102,7 @@ def main() -> None:
     target = "met" if t_ours < 1.0 else "MISSED"
     lines += [
         "",
-        f"Target (DESIGN §8): 50,000-rep bootstrap of 25 x 24 in under 1 s: **{target}** "
+        f"Target (docs/architecture.md, performance): 50,000-rep bootstrap of 25 x 24 in under 1 s: **{target}** "
         f"({t_ours:.3f} s). Projected full-size naive loop: {t_naive / naive_reps * reps:.1f} s; "
         f"rliable: {t_rl / rliable_reps * reps:.1f} s.",
     ]

@@ -3,7 +3,7 @@
 All ``len(values) * episodes`` episodes of a policy run as one batch of a
 :class:`~ccalib.envs.EpisodeSim`; finished episodes leave the active set and the only Python
 loop is over time steps. Episode ``i`` at shift value index ``v`` starts from the reset seed
-``episode_seed(seed, v, i)`` for every policy (common random numbers, DESIGN §5), so two
+``episode_seed(seed, v, i)`` for every policy (common random numbers, docs/semantics.md#paired-evaluation-episodes), so two
 identical policies get identical returns and differences between policies are paired.
 Every simulator an evaluation starts is closed before it returns, also when it raises.
 """
@@ -110,7 +110,7 @@ def evaluate(
     seed: int,
     physics: str = "consistent",
 ) -> np.ndarray:
-    """Undiscounted returns (V, E) of ``policy`` at each shift value (DESIGN §3).
+    """Undiscounted returns (V, E) of ``policy`` at each shift value (docs/architecture.md#stable-public-interfaces).
 
     ``policy`` is called once per time step on the (B, obs_dim) float32 states of all running
     episodes. Episodes are capped at the env's time limit.
@@ -294,7 +294,7 @@ def _update_adaptive(
     start = 0
     for p, obs, actions, q, next_obs, rewards, terminated, groups in todo:
         stop = start + next_obs.shape[0]
-        # a time-limit truncation bootstraps; only a true termination cuts the target (DESIGN §5)
+        # a time-limit truncation bootstraps; only a true termination cuts the target (docs/semantics.md#td-target-and-truncation)
         targets = rewards + gamma * (1.0 - terminated) * q_next[start:stop]
         q_taken = q[np.arange(actions.shape[0]), actions]
         cals[p].update(online[p], obs, actions, q_taken, targets, groups)  # type: ignore[union-attr]

@@ -201,7 +201,7 @@ def coverage_histogram(
         raise ValueError("weights and fallback must match coverage's shape; weights >= 0")
     k = int(conformal_k(int(n_calib), alpha))  # the calibrators' own k (float-safe ceil)
     # k > n: no finite conformal bound at this set size (the calibrators use the largest
-    # score, DESIGN §3), so there is no Beta reference to draw
+    # score, docs/semantics.md#too-few-scores-k-clipped-to-n), so there is no Beta reference to draw
     ref = beta_dist(k, n_calib + 1 - k) if k <= n_calib else None
     fig, ax = _new_figure()
     # Zoom on where the mass is: from the lowest coverage (or the Beta's 0.1 % tail) to 1.

@@ -11,7 +11,6 @@ import os
 from alembic import context
 from sqlalchemy import engine_from_config, pool
 
-import service.sweep_models  # noqa: F401 — its tables are part of the schema
 from service.models import Base
 
 config = context.config

@@ -95,20 +95,20 @@ def _spec_or_exit(path: Path):  # noqa: ANN202
 def _execute(spec, ws, ray_address: str | None, num_cpus: int | None, progress: bool) -> int:  # noqa: ANN001
     from service.progress import ProgressDisplay
     from service.queries import job_failures
-    from service.report import build_report, write_report
+    from service.report import build_report
     from service.scheduler import Driver, init_ray
 
     store = ws.store()
     # every path is absolute from here on; a Ray job's working dir (the cwd) can be cleaned up
     # under a long-running driver, so the driver works from its workspace instead
     os.chdir(ws.root)
-    tracker = ws.tracker(store)
+    tracker = ws.tracker()
     init_ray(ray_address, num_cpus=num_cpus)
     with ProgressDisplay(out, enabled=progress) as display:
         driver = Driver(store, ws.artefacts(), tracker, on_progress=display.update)
         summary = driver.run(spec)
     rep = build_report(store, spec.name, ws.artefacts())
-    folder = write_report(store, rep, ws.reports, tracker)
+    folder = _write_report(ws, rep, ws.reports)
     print_report(rep)
     for kind, key, error in job_failures(store, summary.experiment_id):
         err.print(f"{kind} job {key[:12]}: {error}", markup=False)
@@ -122,7 +122,21 @@ def _execute(spec, ws, ray_address: str | None, num_cpus: int | None, progress: 
     return 0 if summary.ok else 1
 
 
+def _write_report(ws, rep, reports_dir: Path) -> Path:  # noqa: ANN001
+    """Write and record the report, then log it to MLflow as the experiment's report run."""
+    from service.report import write_report
+
+    folder = write_report(ws.store(), rep, reports_dir)
+    ws.tracker().log_report(rep.experiment_id, rep.spec, rep.headline(), folder)
+    return folder
+
+
 def print_report(rep) -> None:  # noqa: ANN001
+    if not rep.has_ratios:
+        out.print(f"{rep.name}: no improvement ratios yet (no calibrated evaluation is done)",
+                  markup=False)  # fmt: skip
+        _print_kept(rep)
+        return
     table = Table(title=f"{rep.name}: IQM improvement ratio over seeds ({rep.spec.env})")
     for col in ("algo", "method", rep.spec.shift_param(), "IQM ratio", "95 % CI", "seeds"):
         table.add_column(col, justify="right")
@@ -139,7 +153,11 @@ def print_report(rep) -> None:  # noqa: ANN001
             style=style,
         )
     out.print(table)
-    kept = rep.agents[rep.agents["kept"]]
+    _print_kept(rep)
+
+
+def _print_kept(rep) -> None:  # noqa: ANN001
+    kept = rep.kept_agents()
     out.print(f"seeds kept: {len(kept)} of {len(rep.agents)} ({', '.join(map(str, kept['seed']))})")
 
 
@@ -165,8 +183,9 @@ def run(
 ) -> None:
     """Run an experiment (finished jobs are reused), then print its report."""
     spec = _spec_or_exit(spec_path)  # validated before anything is written
-    ws = _workspace(workspace, db, mlflow)
-    raise typer.Exit(_execute(spec, ws, ray_address, num_cpus, progress))
+    with _workspace(workspace, db, mlflow) as ws:
+        code = _execute(spec, ws, ray_address, num_cpus, progress)
+    raise typer.Exit(code)
 
 
 SUBMIT_EXCLUDES = [".venv", ".git", "ccalib-workspace", "benchmarks/.cache", "**/__pycache__",
@@ -241,14 +260,14 @@ def resume(
     """Continue an experiment from the database: finished jobs are never redone."""
     from service.spec import ExperimentSpec
 
-    ws = _workspace(workspace, db, mlflow)
-    store = ws.store()
-    exp = _experiment_or_exit(store, experiment, ws.db_url)
-    if retry_failed:
-        store.unblock(exp.id)
-    raise typer.Exit(
-        _execute(ExperimentSpec.model_validate(exp.spec), ws, ray_address, num_cpus, progress)
-    )
+    with _workspace(workspace, db, mlflow) as ws:
+        store = ws.store()
+        exp = _experiment_or_exit(store, experiment, ws.db_url)
+        if retry_failed:
+            store.unblock(exp.id)
+        spec = ExperimentSpec.model_validate(exp.spec)
+        code = _execute(spec, ws, ray_address, num_cpus, progress)
+    raise typer.Exit(code)
 
 
 @app.command()
@@ -260,16 +279,16 @@ def status(
     """Jobs done / running / pending / failed per kind, for one or every experiment."""
     from service.progress import status_table
 
-    ws = _workspace(workspace, db, None)
-    store = ws.store()
-    if experiment is not None:
-        exps = [_experiment_or_exit(store, experiment, ws.db_url)]
-    else:
-        exps = store.experiments()
-    if not exps:
-        out.print(f"no experiments in {ws.db_url}", markup=False)
-    for e in exps:
-        out.print(status_table(e.name, e.status, store.status_counts(e.id)))
+    with _workspace(workspace, db, None) as ws:
+        store = ws.store()
+        if experiment is not None:
+            exps = [_experiment_or_exit(store, experiment, ws.db_url)]
+        else:
+            exps = store.experiments()
+        if not exps:
+            out.print(f"no experiments in {ws.db_url}", markup=False)
+        for e in exps:
+            out.print(status_table(e.name, e.status, store.status_counts(e.id)))
 
 
 @app.command()
@@ -281,24 +300,23 @@ def report(
     out_dir: Annotated[Path | None, typer.Option("--out", help="Report folder")] = None,
 ) -> None:
     """Print an experiment's report and write it (Markdown, CSV, figures) and log it to MLflow."""
-    from service.report import build_report, write_comparison, write_report
+    from service.report import build_report, write_comparison
 
-    ws = _workspace(workspace, db, mlflow)
-    store = ws.store()
-    for name in experiments:  # every name is checked before anything is written
-        _experiment_or_exit(store, name, ws.db_url)
-    tracker = ws.tracker(store)
-    reports = []
-    for name in experiments:
-        rep = build_report(store, name, ws.artefacts())
-        folder = write_report(store, rep, out_dir or ws.reports, tracker)
-        print_report(rep)
-        out.print(f"report: {folder / 'report.md'}", markup=False)
-        reports.append(rep)
-    if len(reports) > 1:
-        table, path = write_comparison(reports, out_dir or ws.reports)
-        out.print(comparison_table(table))
-        out.print(f"comparison: {path}", markup=False)
+    with _workspace(workspace, db, mlflow) as ws:
+        store = ws.store()
+        for name in experiments:  # every name is checked before anything is written
+            _experiment_or_exit(store, name, ws.db_url)
+        reports = []
+        for name in experiments:
+            rep = build_report(store, name, ws.artefacts())
+            folder = _write_report(ws, rep, out_dir or ws.reports)
+            print_report(rep)
+            out.print(f"report: {folder / 'report.md'}", markup=False)
+            reports.append(rep)
+        if len(reports) > 1:
+            table, path = write_comparison(reports, out_dir or ws.reports)
+            out.print(comparison_table(table))
+            out.print(f"comparison: {path}", markup=False)
 
 
 class Format(StrEnum):
@@ -332,10 +350,10 @@ def ratios(
     """The per-seed improvement ratios of an experiment."""
     from service.queries import ratios_frame
 
-    ws = _workspace(workspace, db, None)
-    store = ws.store()
-    exp = _experiment_or_exit(store, experiment, ws.db_url)
-    _emit(ratios_frame(store, exp.id), fmt, f"{experiment}: per-seed improvement ratios")
+    with _workspace(workspace, db, None) as ws:
+        store = ws.store()
+        exp = _experiment_or_exit(store, experiment, ws.db_url)
+        _emit(ratios_frame(store, exp.id), fmt, f"{experiment}: per-seed improvement ratios")
 
 
 @app.command()
@@ -365,9 +383,36 @@ def sweep(
     ray_address: RayAddress = None,
 ) -> None:
     """Ray Tune over calibration hyperparameters on an experiment's trained agents."""
-    from service.sweep import main_sweep
+    import logging
 
-    raise typer.Exit(main_sweep(str(sweep_path), workspace, db, mlflow, ray_address))
+    from sqlalchemy.engine import make_url
+
+    from service.sweeps import build_sweep_report, load_sweep, run_sweep, write_sweep_report
+    from service.sweeps.table import sweep_table
+
+    try:  # exit 0 when every trial is done, 2 for an invalid sweep (nothing written), else 1
+        spec = load_sweep(sweep_path)
+        ws = _workspace(workspace, db, mlflow)
+        db_file = make_url(ws.db_url).database if ws.db_url.startswith("sqlite") else None
+        if db_file and not Path(db_file).exists():  # nothing to sweep over: write nothing
+            why = f"no results database at {db_file}: run the experiment first"
+            raise SpecError([("experiment", why)], str(sweep_path))
+        with ws:
+            result = run_sweep(spec, ws, ray_address)
+            folder = write_sweep_report(build_sweep_report(ws.store(), spec.name), ws.reports)
+    except SpecError as exc:
+        raise _fail(str(exc), 2) from None
+    except Exception as exc:  # noqa: BLE001 — any runtime failure is exit 1
+        logging.getLogger("ccalib.sweep").exception("sweep failed")
+        raise _fail(f"sweep failed: {type(exc).__name__}: {exc}", 1) from None
+    out.print(sweep_table(result, spec))
+    how = f" ({'restored' if result.restored else 'fresh'} Tune run)"
+    out.print(f"{len(result.trials)} trials: ran {result.executed}"
+              f"{how if result.executed or result.restored else ''}, {result.skipped} already "
+              f"done; {result.seconds:.0f} s", markup=False)  # fmt: skip
+    out.print(f"results database: {ws.db_url} (tables sweeps, sweep_trials)", markup=False)
+    out.print(f"report: {folder / 'report.md'}", markup=False)
+    raise typer.Exit(0 if result.ok else 1)
 
 
 @app.command()
@@ -417,9 +462,12 @@ def db_upgrade(workspace: Workspace_ = None, db: Db = None) -> None:
     ws = _workspace(workspace, db, None)
     ws.root.mkdir(parents=True, exist_ok=True)
     engine = make_engine(ws.db_url)
-    before = current_revision(engine)
-    upgrade(engine)
-    after = current_revision(engine)
+    try:
+        before = current_revision(engine)
+        upgrade(engine)
+        after = current_revision(engine)
+    finally:
+        engine.dispose()
     out.print(f"{ws.db_url}: {before or 'empty'} -> {after}", markup=False)
 
 

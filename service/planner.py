@@ -13,10 +13,10 @@ _job = PlannedJob.make
 
 
 def calibrator_params(method: Any) -> dict[str, Any]:
-    """The constructor parameters of a method spec (everything but its name and label)."""
-    params = method.model_dump(mode="json", exclude={"name", "label"})
-    options = params.pop("options", {}) or {}
-    return {**params, **options}
+    """The constructor parameters of a method spec: every field but its name and label, with
+    ``options`` merged in (an option enters a job's key only when given; see
+    :mod:`ccalib.calibration.registry`). ``make_calibrator(method.name, ...)`` builds it."""
+    return dict(method.calibrator_params())
 
 
 def plan(spec: ExperimentSpec) -> list[PlannedJob]:

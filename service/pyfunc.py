@@ -23,7 +23,7 @@ class CalibratedPolicy(mlflow.pyfunc.PythonModel):
 
     def load_context(self, context: Any) -> None:
         from ccalib.agents import TrainedAgent
-        from workers.tasks import calibrator_from_files
+        from ccalib.calibration.registry import calibrator_from_files
 
         info = json.loads(Path(context.artifacts["policy"]).read_text())
         agent = TrainedAgent.from_bytes(
@@ -32,7 +32,7 @@ class CalibratedPolicy(mlflow.pyfunc.PythonModel):
         folder = Path(context.artifacts["calibrator"])
         files = {p.name: p.read_bytes() for p in folder.iterdir() if p.is_file()}
         self.q_fn = agent.q_fn()
-        self.calibrator = calibrator_from_files(info["method"], info["params"], files)
+        self.calibrator = calibrator_from_files(files)
 
     # no type hints here: MLflow reads them as an input schema and warns about Any
     def predict(self, context, model_input, params=None):  # noqa: ANN001, ANN201

@@ -19,8 +19,9 @@ import ray
 from sqlalchemy import select
 
 from service.artefacts import ArtefactStore
-from service.models import Agent, Calibrator, Job
+from service.models import Agent, Job
 from service.planner import plan
+from service.queries import calibrator_input, model_input
 from service.results import RECORDERS, refresh_ratios
 from service.spec import ExperimentSpec
 from service.store import BLOCKED, DONE, FAILED, PENDING, Store, driver_id
@@ -128,32 +129,10 @@ class Driver:
         return ref
 
     def _model_input(self, agent_key: str) -> Any:
-        def make() -> dict[str, Any]:
-            with self.store.session() as s:
-                agent = s.get(Agent, agent_key)
-                assert agent is not None, f"agent {agent_key} missing"
-                return {
-                    "bytes": self.art.read(agent.model_uri),
-                    "env": agent.env,
-                    "algo": agent.algo,
-                    "seed": agent.seed,
-                    "hparams": agent.hyperparameters,
-                }
-
-        return self._put(f"model:{agent_key}", make)
+        return self._put(f"model:{agent_key}", lambda: model_input(self.store, self.art, agent_key))
 
     def _calibrator_input(self, cal_key: str) -> Any:
-        def make() -> dict[str, Any]:
-            with self.store.session() as s:
-                cal = s.get(Calibrator, cal_key)
-                assert cal is not None, f"calibrator {cal_key} missing"
-                return {
-                    "method": cal.method,
-                    "params": cal.params,
-                    "files": self.art.read_dir(cal.artefact_uri),
-                }
-
-        return self._put(f"cal:{cal_key}", make)
+        return self._put(f"cal:{cal_key}", lambda: calibrator_input(self.store, self.art, cal_key))
 
     def _submit(self, job: Job) -> Any:
         assert self._remote is not None

@@ -1,16 +1,23 @@
-"""Experiment specs (DESIGN.md §4): YAML parsed into pydantic models and validated up front.
+"""Experiment specs (docs/spec.md): YAML parsed into pydantic models and validated up front.
 
 Everything that can be checked before a job runs is checked here — unknown keys, env ids and
 shift parameters, out-of-range values, empty grids, ``k`` larger than the calibration set — and
 reported as :class:`SpecError` naming the field path, the value and what is allowed.
+
+The calibration method models (:data:`METHOD_SPECS`: ``CCDiscSpec``, ``CCNNSpec``) are derived
+from the library's registry (:mod:`ccalib.calibration.registry`): their fields, defaults and
+types are the constructors', the top-level fields are the registry's ``spec_fields`` (every
+other parameter goes under ``options``), and a method is valid when the library can build it,
+so no default or range is written twice.
 """
 
 from __future__ import annotations
 
-import hashlib
+import inspect
 import json
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, Literal, Self, Union
 
 import numpy as np
 import yaml
@@ -19,11 +26,23 @@ from pydantic import (
     ConfigDict,
     Field,
     ValidationError,
+    create_model,
     field_validator,
     model_validator,
 )
+from pydantic_core import InitErrorDetails, PydanticCustomError
 
-ENV_IDS = ("CartPole-v1", "MountainCar-v0", "Acrobot-v1", "LunarLander-v3")
+from ccalib.calibration.registry import (
+    METHOD_NAMES,
+    METHODS,
+    calibrator_errors,
+    method_params,
+    option_names,
+    spec_fields,
+)
+from ccalib.envs import ENV_IDS, PHYSICS_MODES
+from service.keys import canonical_json as canonical_json  # re-exported for the sweeps
+from service.keys import content_key
 
 
 class SpecError(ValueError):
@@ -38,9 +57,6 @@ class SpecError(ValueError):
 
 class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
-
-
-Alpha = Annotated[float, Field(gt=0.0, lt=1.0)]
 
 
 class AgentsSpec(_Strict):
@@ -71,53 +87,105 @@ class AgentsSpec(_Strict):
         return list(range(self.seeds)) if isinstance(self.seeds, int) else list(self.seeds)
 
 
-class CCDiscSpec(_Strict):
-    name: Literal["cc-disc"]
+class _MethodSpec(_Strict):
+    """Base of the derived method models (:func:`_method_model`): after pydantic's type
+    checks, the options are checked against the registry and the library builds the method,
+    each rejected value becoming an error at its field (``options.<param>`` for an option,
+    the method itself for a rule between several parameters)."""
+
+    name: str  # a Literal of the method's name in every derived model (the discriminator)
     label: str | None = None
-    alpha: Alpha = 0.01
-    bins: int = Field(default=6, ge=1, le=1000)
-    quantiles: tuple[float, float] = (0.1, 0.9)
-    min_calib: int = Field(default=50, ge=1)
-    max_calib: int = Field(default=500, ge=1)
-    discretiser: Literal["grid", "tile", "tree"] = "grid"
-    score: Literal["signed", "unsigned"] = "signed"
-    target: Literal["td", "mc"] = "td"
-    quantile: Literal["exact", "reference"] = "exact"
-    truncation_as_terminal: bool = False
-    adaptive: bool = False
-    options: dict[str, Any] = Field(default_factory=dict)  # discretiser-specific (n_tilings, ...)
+
+    def calibrator_params(self) -> dict[str, Any]:
+        """The constructor parameters: every field but name and label, options merged in."""
+        params = self.model_dump(mode="json", exclude={"name", "label"})
+        options = params.pop("options", {}) or {}
+        return {**params, **options}
 
     @model_validator(mode="after")
-    def _check(self) -> CCDiscSpec:
-        lo, hi = self.quantiles
-        if not 0.0 <= lo < hi <= 1.0:
-            raise ValueError(
-                f"quantiles must satisfy 0 <= lo < hi <= 1 (got {list(self.quantiles)})"
-            )
-        if self.min_calib > self.max_calib:
-            raise ValueError(
-                f"min_calib ({self.min_calib}) must not exceed max_calib ({self.max_calib})"
-            )
+    def _library_checks(self) -> Self:
+        dumped = self.model_dump(mode="json", exclude={"name", "label"})
+        errors = _method_errors(self.name, dumped)
+        if errors:
+            raise ValidationError.from_exception_data(type(self).__name__, errors)
         return self
 
 
-class CCNNSpec(_Strict):
-    name: Literal["cc-nn"]
-    label: str | None = None
-    alpha: Alpha = 0.1
-    k: int = Field(default=50, ge=1)
-    max_distance_quantile: float = Field(default=0.9, gt=0.0, le=1.0)
-    score: Literal["signed", "unsigned"] = "signed"
-    target: Literal["td", "mc"] = "td"
-    quantile: Literal["exact", "reference"] = "exact"
-    truncation_as_terminal: bool = False
-    action_as_feature: bool = False
-    # an action the greedy agent (almost) never took is out of distribution: fallback offset
-    sparse_actions: Literal["raise", "fallback"] = "fallback"
-    options: dict[str, Any] = Field(default_factory=dict)  # index choice, ...
+def _error(loc: tuple[str, ...], message: str, value: Any) -> InitErrorDetails:
+    # the message goes in as a context value: braces in it must not be read as a template
+    err = PydanticCustomError("param_error", "{message}", {"message": message})
+    return InitErrorDetails(type=err, loc=loc, input=value)
 
 
-MethodSpec = Annotated[CCDiscSpec | CCNNSpec, Field(discriminator="name")]
+def _method_errors(name: str, dumped: dict[str, Any]) -> list[InitErrorDetails]:
+    """The registry's verdict on one method's fields (``dumped``, options included)."""
+    fields = set(spec_fields(name))
+    allowed = option_names(name)
+    options = dumped.pop("options", None) or {}
+    errors = []
+    for key, value in options.items():
+        if key in fields:
+            msg = f"{key} is a field of {name}: set it next to name, not under options"
+            errors.append(_error(("options", key), msg, value))
+        elif key not in allowed:
+            msg = f"unknown option {key!r} for {name}; allowed: {', '.join(allowed)}"
+            errors.append(_error(("options", key), msg, value))
+    params = {**dumped, **{k: v for k, v in options.items() if k in allowed}}
+    for err in calibrator_errors(name, params):
+        if len(err.params) > 1:
+            loc: tuple[str, ...] = ()
+        elif err.param in fields:
+            loc = (err.param,)
+        else:
+            loc = ("options", err.param)
+        errors.append(_error(loc, str(err), params.get(err.param) if loc else params))
+    return errors
+
+
+def _method_model(name: str) -> type[_MethodSpec]:
+    """The pydantic model of method ``name``: ``name`` (a Literal), ``label``, the registry's
+    spec fields with the constructor's defaults and annotations, and ``options``."""
+    params = method_params(name)
+    fields: dict[str, Any] = {"name": (Literal[name], ...)}
+    for p in spec_fields(name):
+        default = params[p].default
+        fields[p] = (params[p].annotation, ... if default is inspect.Parameter.empty else default)
+    fields["options"] = (dict[str, Any], Field(default_factory=dict))
+    cls = METHODS[name].cls
+    return create_model(  # type: ignore[no-any-return, call-overload]
+        f"{cls.__name__}Spec",
+        __base__=_MethodSpec,
+        __module__=__name__,
+        __doc__=f"A {name} method ({cls.__module__}.{cls.__name__}); "
+        f"options: {', '.join(option_names(name))}.",
+        **fields,
+    )
+
+
+METHOD_SPECS: dict[str, type[_MethodSpec]] = {n: _method_model(n) for n in METHOD_NAMES}
+"""The spec model of every calibration method, by name (what the sweeps validate against)."""
+CCDiscSpec = METHOD_SPECS["cc-disc"]
+CCNNSpec = METHOD_SPECS["cc-nn"]
+MethodSpec = Annotated[Union[tuple(METHOD_SPECS.values())], Field(discriminator="name")]  # noqa: UP007
+
+
+def validate_method(
+    config: Mapping[str, Any],
+) -> tuple[_MethodSpec | None, list[tuple[str, str]]]:
+    """Validate one method config (a mapping with ``name``, as under ``calibration.methods``).
+
+    Returns ``(model, [])`` or ``(None, errors)``; every error is ``(path, message)`` with the
+    path relative to the config ("alpha", "options.n_tilings"; "" for the method as a whole,
+    e.g. ``min_calib`` > ``max_calib``) and a message naming the value and what is allowed.
+    """
+    name = config.get("name")
+    if name not in METHOD_SPECS:
+        allowed = ", ".join(repr(n) for n in METHOD_NAMES)
+        return None, [("name", f"unknown method name {name!r}; allowed: {allowed}")]
+    try:
+        return METHOD_SPECS[name].model_validate(dict(config)), []
+    except ValidationError as exc:
+        return None, [(".".join(map(str, e["loc"])), _message(dict(e))) for e in exc.errors()]
 
 
 class CalibrationSpec(_Strict):
@@ -134,7 +202,7 @@ class CalibrationSpec(_Strict):
                 f"two methods share the label {dupes[0]!r}: give each a distinct 'label'"
             )
         for m in self.methods:
-            if isinstance(m, CCNNSpec) and m.k > self.transitions:
+            if isinstance(m, CCNNSpec) and m.k > self.transitions:  # type: ignore[attr-defined]
                 raise ValueError(
                     f"cc-nn k = {m.k} is larger than the calibration set "
                     f"(transitions = {self.transitions})"
@@ -176,7 +244,7 @@ class ReportSpec(_Strict):
 class ExperimentSpec(_Strict):
     name: str = Field(min_length=1, max_length=200, pattern=r"^[A-Za-z0-9][A-Za-z0-9_.\-]*$")
     env: str
-    physics: Literal["consistent", "reference"] = "consistent"
+    physics: Literal[*PHYSICS_MODES] = "consistent"  # type: ignore[valid-type]
     agents: AgentsSpec = Field(default_factory=AgentsSpec)
     calibration: CalibrationSpec
     evaluation: EvaluationSpec = Field(default_factory=EvaluationSpec)
@@ -221,21 +289,17 @@ class ExperimentSpec(_Strict):
         return float(R_MIN[self.env] if r is None else r)
 
     def spec_hash(self) -> str:
-        return hashlib.sha256(canonical_json(self.model_dump(mode="json")).encode()).hexdigest()
+        return content_key(self.model_dump(mode="json"))
 
 
-def method_label(method: CCDiscSpec | CCNNSpec, index: int = 0) -> str:
+def method_label(method: _MethodSpec, index: int = 0) -> str:
     """The name a method is reported under: its ``label``, else its ``name``."""
     return method.label or method.name
 
 
-def canonical_json(obj: Any) -> str:
-    return json.dumps(obj, sort_keys=True, separators=(",", ":"), allow_nan=False)
-
-
 def _loc(loc: tuple[Any, ...]) -> str:
     # pydantic puts the discriminator tag into the location: drop it for a readable path
-    parts = [str(p) for p in loc if p not in ("cc-disc", "cc-nn")]
+    parts = [str(p) for p in loc if p not in METHOD_NAMES]
     return ".".join(parts) or "(root)"
 
 
@@ -246,7 +310,7 @@ def _message(err: dict[str, Any]) -> str:
         return "unknown key"
     msg = str(err.get("msg", "invalid")).removeprefix("Value error, ")
     if kind == "union_tag_invalid":
-        return "unknown method name; allowed: 'cc-disc', 'cc-nn'"
+        return "unknown method name; allowed: " + ", ".join(repr(n) for n in METHOD_NAMES)
     if kind == "missing":
         return "required field is missing"
     shown = json.dumps(value) if isinstance(value, int | float | str | bool) else None

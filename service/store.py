@@ -1,4 +1,4 @@
-"""The results database and durable job queue (DESIGN.md §2, §6).
+"""The results database and durable job queue (docs/architecture.md#job-states-and-leases, docs/store.md).
 
 Only the driver writes. SQLite (the embedded default) runs in WAL mode with foreign keys on and a
 busy timeout, so read-only queries can run while an experiment writes; PostgreSQL works with the
@@ -157,7 +157,12 @@ def upsert(
 
 
 class Store:
-    """Results database + job queue. Create with a SQLAlchemy URL; migrates on first use."""
+    """Results database + job queue. Create with a SQLAlchemy URL; migrates on creation.
+
+    A store owns one engine (a connection pool): :meth:`close` disposes of it, and a store
+    is a context manager (``with Store(url) as store: ...``). A workspace keeps one store for
+    its lifetime (:meth:`service.workspace.Workspace.store`).
+    """
 
     def __init__(self, url: str, migrate: bool = True) -> None:
         self.url = url
@@ -166,6 +171,12 @@ class Store:
             upgrade(self.engine)
         self._sessions = sessionmaker(self.engine, expire_on_commit=False)
 
+    def __enter__(self) -> Store:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
     @contextmanager
     def session(self) -> Iterator[Session]:
         """One transaction: committed on success, rolled back on any error."""
@@ -173,6 +184,8 @@ class Store:
             yield s
 
     def close(self) -> None:
+        """Close the engine's pooled connections (idempotent). SQLAlchemy would reconnect if
+        the store were used again; its owner should not."""
         self.engine.dispose()
 
     # ---- experiments ----

@@ -1,4 +1,4 @@
-"""MLflow tracking (DESIGN.md §7), done by the driver only.
+"""MLflow tracking (docs/architecture.md#mlflow-layout), done by the driver only.
 
 One MLflow experiment per ccalib experiment; a parent run per agent (params, training curve,
 nominal return, the SB3 model zip), nested runs per calibrator (params, fit summary, calibrator

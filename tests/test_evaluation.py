@@ -1,4 +1,4 @@
-"""Paired, batched evaluation (DESIGN §3, §5; thesis §5.1.3, §5.3.5)."""
+"""Paired, batched evaluation (docs/architecture.md#stable-public-interfaces, docs/semantics.md#paired-evaluation-episodes; thesis §5.1.3, §5.3.5)."""
 
 from __future__ import annotations
 

@@ -41,7 +41,7 @@ def _chunk(x: np.ndarray) -> int:
 
 
 def test_package_re_exports_its_api():
-    # DESIGN: ``from ccalib.stats import improvement_ratio, iqm, bootstrap_ci`` etc.
+    # docs/architecture.md#stable-public-interfaces: ``from ccalib.stats import improvement_ratio, iqm, bootstrap_ci`` etc.
     for name in stats.__all__:
         assert getattr(stats, name) is not None, name
     assert stats.bootstrap_ci.__module__ == "ccalib.stats.intervals"

@@ -1,1 +1,1 @@
-"""Ray workers: thin wrappers that call ccalib and return plain results (DESIGN.md §2)."""
+"""Ray workers: thin wrappers that call ccalib and return plain results (docs/architecture.md#only-the-driver-writes)."""

@@ -1,4 +1,4 @@
-"""Pure-compute job functions run by Ray workers (DESIGN.md §2).
+"""Pure-compute job functions run by Ray workers (docs/architecture.md#only-the-driver-writes).
 
 Each takes the job's payload (plain JSON) and its inputs (bytes handed over through the Ray
 object store) and returns plain data: bytes, arrays, dicts. Nothing here touches the SQL store
@@ -8,9 +8,7 @@ or MLflow — only the driver persists, so a worker crash can never leave half a
 from __future__ import annotations
 
 import io
-import tempfile
 import time
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -33,43 +31,20 @@ def _agent(model: dict[str, Any]) -> Any:
     )
 
 
-# ---- calibrator files: a calibrator saves to npz + json; ship them as {name: bytes} ----
-
-
-def calibrator_class(method: str, params: dict[str, Any]) -> Any:
-    from ccalib.calibration import CCNN, AdaptiveCCDisc, CCDisc
-
-    if method == "cc-disc":
-        return AdaptiveCCDisc if params.get("adaptive") else CCDisc
-    if method == "cc-nn":
-        return CCNN
-    raise ValueError(f"unknown calibration method {method!r}; allowed: 'cc-disc', 'cc-nn'")
-
-
-def build_calibrator(method: str, params: dict[str, Any]) -> Any:
-    cls = calibrator_class(method, params)
-    kwargs = {k: v for k, v in params.items() if k != "adaptive"}
-    if "quantiles" in kwargs:
-        kwargs["quantiles"] = tuple(kwargs["quantiles"])
-    return cls(**kwargs)
-
-
-def calibrator_to_files(calibrator: Any) -> dict[str, bytes]:
-    """A calibrator's saved files (a directory of npz + json) as {file name: bytes}."""
-    with tempfile.TemporaryDirectory() as d:
-        target = Path(d) / "calibrator"
-        calibrator.save(target)
-        return {p.name: p.read_bytes() for p in sorted(target.iterdir()) if p.is_file()}
+# ---- calibrators: built and shipped ({file name: bytes}) by the library's registry ----
 
 
 def calibrator_from_files(method: str, params: dict[str, Any], files: dict[str, bytes]) -> Any:
-    cls = calibrator_class(method, params)
-    with tempfile.TemporaryDirectory() as d:
-        target = Path(d) / "calibrator"
-        target.mkdir()
-        for name, blob in files.items():
-            (target / Path(name).name).write_bytes(blob)
-        return cls.load(target)
+    """Thin compatibility name: the calibrator saved in ``files`` (its class is recorded in
+    the files with its params; ``method`` is checked against it, ``params`` is unused)."""
+    from ccalib.calibration.registry import calibrator_from_files as from_files
+    from ccalib.calibration.registry import method_of
+
+    cal = from_files(files)
+    name, _ = method_of(cal)
+    if name != method:
+        raise ValueError(f"calibrator files hold a {name} calibrator, expected {method}")
+    return cal
 
 
 # ---- the three job kinds ----
@@ -108,6 +83,7 @@ def run_train(payload: dict[str, Any]) -> dict[str, Any]:
 def run_calibrate(payload: dict[str, Any], model: dict[str, Any]) -> dict[str, Any]:
     """Observe the agent in the nominal env and fit one calibrator."""
     from ccalib.calibration import collect_transitions, coverage
+    from ccalib.calibration.registry import calibrator_to_files, make_calibrator
 
     _one_thread()
     agent = _agent(model)
@@ -115,7 +91,7 @@ def run_calibrate(payload: dict[str, Any], model: dict[str, Any]) -> dict[str, A
     transitions = collect_transitions(
         q_fn, payload["env"], payload["transitions"], payload["seed"], physics=payload["physics"]
     )
-    calibrator = build_calibrator(payload["method"], payload["params"])
+    calibrator = make_calibrator(payload["method"], payload["params"])
     start = time.perf_counter()
     calibrator.fit(transitions, q_fn, payload["gamma"])
     fit_seconds = time.perf_counter() - start
@@ -148,13 +124,12 @@ def run_evaluate(
     payload: dict[str, Any], model: dict[str, Any], calibrator: dict[str, Any] | None
 ) -> dict[str, Any]:
     """Evaluate one policy (the agent, calibrated or not) over the shift grid, paired episodes."""
+    from ccalib.calibration.registry import calibrator_from_files
     from ccalib.evaluation import evaluate_q_policies
 
     _one_thread()
     agent = _agent(model)
-    cal = None
-    if calibrator is not None:
-        cal = calibrator_from_files(calibrator["method"], calibrator["params"], calibrator["files"])
+    cal = None if calibrator is None else calibrator_from_files(calibrator["files"])
     result = evaluate_q_policies(
         agent.q_fn(),
         {"policy": cal},

@@ -39,7 +39,7 @@ class ComposableDQN(DQN):
 
     def bootstrap(self, replay_data: ReplayBufferSamples, next_q: th.Tensor) -> th.Tensor:
         """y = r + (1 - d) * discount * next_q, all (B, 1); ``d`` excludes time-limit
-        truncations (SB3's replay buffer ``handle_timeout_termination``), DESIGN.md §5."""
+        truncations (SB3's replay buffer ``handle_timeout_termination``), docs/semantics.md#td-target-and-truncation."""
         # n-step replay buffers carry per-sample discounts gamma**n; 1-step ones do not.
         discounts = replay_data.discounts if replay_data.discounts is not None else self.gamma
         return replay_data.rewards + (1 - replay_data.dones) * discounts * next_q

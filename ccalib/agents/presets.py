@@ -3,7 +3,7 @@
 ``PRESETS[preset][env_id][algo]`` is a plain JSON-able dict of SB3 ``DQN`` keyword arguments
 (plus ``total_timesteps``, ``net_arch`` and, for CQL, ``cql_beta``):
 
-- ``"thesis"``: thesis Table B.1 (reproduced in ``reference/facts.md``); Double DQN and CQL-DQN use
+- ``"thesis"``: thesis Table B.1 (reproduced in ``docs/thesis.md``); Double DQN and CQL-DQN use
   ``learning_rate = 3e-4`` (thesis §B.1 text) and CQL's ``cql_beta`` is the per-env table value.
 - ``"zoo"``: rl-baselines3-zoo's ``hyperparams/dqn.yml`` (DLR-RM/rl-baselines3-zoo, the version
   with ``CartPole-v1: learning_rate 2.3e-3``), which Table B.1 says it was sourced from. Where

@@ -3,7 +3,7 @@
 ``train`` builds the nominal env, constructs the SB3 model from a hyperparameter dict (see
 ``presets.resolve_hparams``), learns with one torch thread on the CPU, and captures SB3's
 logger records in memory as the training curve. ``TrainedAgent`` wraps the model with the
-batched Q-function adapter the calibrators and the evaluation engine use (DESIGN.md §3).
+batched Q-function adapter the calibrators and the evaluation engine use (docs/architecture.md#stable-public-interfaces).
 """
 
 from __future__ import annotations
@@ -92,7 +92,7 @@ Q_CHUNK_ROWS = 65_536  # rows per forward pass in q_function
 def q_function(model: DQN) -> QFn:
     """Batched Q adapter on the ONLINE network: (B, obs_dim) float32 -> (B, n_actions) float32.
 
-    The thesis scores with the online Q (DESIGN.md §5). Runs under ``torch.inference_mode``,
+    The thesis scores with the online Q (docs/semantics.md#q-used-in-scores). Runs under ``torch.inference_mode``,
     at most ``Q_CHUNK_ROWS`` rows per forward pass.
     """
     obs_shape = tuple(model.observation_space.shape or ())

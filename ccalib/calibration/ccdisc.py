@@ -1,4 +1,4 @@
-"""CC-DISC: discretised conformal calibration (thesis §4.6, Algorithm 1; DESIGN §3, §5).
+"""CC-DISC: discretised conformal calibration (thesis §4.6, Algorithm 1; docs/semantics.md#cc-disc-cells-and-fallback).
 
 Every cell (state code, action) keeps its most recent ``max_calib`` scores (time order). A
 cell with at least ``min_calib`` of them gets the clipped conformal quantile of its scores;
@@ -10,17 +10,34 @@ of all scores. Cells are stored as sorted unique int64 keys and looked up with
 
 from __future__ import annotations
 
-import os
-import time
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from ccalib.calibration.base import QFunction
-from ccalib.calibration.conformal import (
+from ccalib.calibration.base import BaseCalibrator
+from ccalib.calibration.checks import (
+    ParamError,
     check_alpha,
+    check_bool,
+    check_choice,
+    check_int,
     check_quantile_mode,
+    check_quantiles,
+)
+from ccalib.calibration.choices import (
+    DISCRETISER_KINDS,
+    SCORE_KINDS,
+    TARGET_KINDS,
+    TILE_AGGREGATES,
+    TREE_CRITERIA,
+    DiscretiserKind,
+    QuantileMode,
+    ScoreKind,
+    TargetKind,
+    TileAggregate,
+    TreeCriterion,
+)
+from ccalib.calibration.conformal import (
     clipped_conformal_quantile,
     grouped_conformal,
     keep_most_recent,
@@ -32,32 +49,22 @@ from ccalib.calibration.discretise import (
     TreePartition,
     UniformGrid,
 )
-from ccalib.calibration.io import load_calibrator, save_calibrator
-from ccalib.calibration.scores import (
-    SCORE_KINDS,
-    TARGET_KINDS,
-    calibration_scores,
-    check_choice,
-)
-from ccalib.calibration.transitions import Transitions
 
+MAX_BINS = 1000
 _SENTINEL = np.iinfo(np.int64).max  # larger than every real key: searchsorted never overruns
 
 
-def _check_int(name: str, value: object, minimum: int) -> int:
-    if not isinstance(value, int | np.integer) or isinstance(value, bool) or value < minimum:
-        raise ValueError(f"{name} must be an int >= {minimum}, got {value!r}")
-    return int(value)
-
-
-class CCDisc:
+class CCDisc(BaseCalibrator):
     """Discretised conformal calibrator; implements :class:`~ccalib.calibration.base.Calibrator`.
 
-    Parameters follow thesis Table B.2 and DESIGN §3. ``discretiser``: "grid"
-    (:class:`UniformGrid`), "tile" (:class:`TileCoding`, ``n_tilings``, ``tile_aggregate``)
-    or "tree" (:class:`TreePartition`, ``max_depth``, ``min_samples_leaf``,
-    ``tree_criterion``). ``score``/``target``/``truncation_as_terminal``: see
-    :mod:`ccalib.calibration.scores`. ``quantile``: "exact" or "reference" (DESIGN §5).
+    Parameters follow thesis Table B.2 and docs/semantics.md#cc-disc-cells-and-fallback. ``alpha`` in (0, 1); ``bins`` in
+    1..1000; ``quantiles`` = (lo, hi) with 0 <= lo < hi <= 1 (the grid's range per dimension);
+    ``1 <= min_calib <= max_calib``. ``discretiser``: "grid" (:class:`UniformGrid`), "tile"
+    (:class:`TileCoding`, ``n_tilings`` >= 1, ``tile_aggregate``) or "tree"
+    (:class:`TreePartition`, ``max_depth`` >= 0, ``min_samples_leaf`` >= 1,
+    ``tree_criterion``); the options of the other discretisers are checked but unused.
+    ``score``/``target``/``truncation_as_terminal``: see :mod:`ccalib.calibration.scores`.
+    ``quantile``: "exact" or "reference" (docs/semantics.md#conformal-quantile).
     """
 
     def __init__(
@@ -67,113 +74,55 @@ class CCDisc:
         quantiles: tuple[float, float] = (0.1, 0.9),
         min_calib: int = 50,
         max_calib: int = 500,
-        discretiser: str = "grid",
-        score: str = "signed",
-        target: str = "td",
+        discretiser: DiscretiserKind = "grid",
+        score: ScoreKind = "signed",
+        target: TargetKind = "td",
         truncation_as_terminal: bool = False,
-        quantile: str = "exact",
+        quantile: QuantileMode = "exact",
         n_tilings: int = 4,
-        tile_aggregate: str = "max",
+        tile_aggregate: TileAggregate = "max",
         max_depth: int = 6,
         min_samples_leaf: int = 50,
-        tree_criterion: str = "median",
+        tree_criterion: TreeCriterion = "median",
     ) -> None:
         self.alpha = check_alpha(alpha)
-        self.min_calib = _check_int("min_calib", min_calib, 1)
-        self.max_calib = _check_int("max_calib", max_calib, 1)
+        self.bins = check_int("bins", bins, 1, MAX_BINS)
+        self.quantiles = check_quantiles(quantiles)
+        self.min_calib = check_int("min_calib", min_calib, 1)
+        self.max_calib = check_int("max_calib", max_calib, 1)
         if self.min_calib > self.max_calib:
-            raise ValueError(
-                f"min_calib ({min_calib}) must be <= max_calib ({max_calib}): a cell could "
-                "never be calibrated"
+            raise ParamError(
+                ("min_calib", "max_calib"),
+                f"min_calib ({self.min_calib}) must not exceed max_calib ({self.max_calib}): "
+                "a cell could never be calibrated",
             )
-        self.discretiser = check_choice("discretiser", discretiser, tuple(DISCRETISERS))
+        self.discretiser = check_choice("discretiser", discretiser, DISCRETISER_KINDS)
         self.score = check_choice("score", score, SCORE_KINDS)
         self.target = check_choice("target", target, TARGET_KINDS)
-        if not isinstance(truncation_as_terminal, bool):
-            raise ValueError(
-                f"truncation_as_terminal must be a bool, got {truncation_as_terminal!r}"
-            )
-        self.truncation_as_terminal = truncation_as_terminal
+        self.truncation_as_terminal = check_bool("truncation_as_terminal", truncation_as_terminal)
         self.quantile = check_quantile_mode(quantile)
-        self.bins, self.quantiles = bins, tuple(quantiles)
-        self.n_tilings, self.tile_aggregate = n_tilings, tile_aggregate
-        self.max_depth, self.min_samples_leaf = max_depth, min_samples_leaf
-        self.tree_criterion = tree_criterion
-        self._disc: Discretiser = self._make_discretiser()  # validates the discretiser options
-        self._fitted = False
-        self.n_actions = 0
+        self.n_tilings = check_int("n_tilings", n_tilings, 1)
+        self.tile_aggregate = check_choice("tile_aggregate", tile_aggregate, TILE_AGGREGATES)
+        self.max_depth = check_int("max_depth", max_depth, 0)
+        self.min_samples_leaf = check_int("min_samples_leaf", min_samples_leaf, 1)
+        self.tree_criterion = check_choice("tree_criterion", tree_criterion, TREE_CRITERIA)
+        self._disc: Discretiser = self._make_discretiser()
 
     # ------------------------------------------------------------------ construction
     def _make_discretiser(self) -> Discretiser:
         if self.discretiser == "grid":
-            return UniformGrid(self.bins, self.quantiles)  # type: ignore[arg-type]
+            return UniformGrid(self.bins, self.quantiles)
         if self.discretiser == "tile":
-            return TileCoding(
-                self.bins,
-                self.quantiles,  # type: ignore[arg-type]
-                self.n_tilings,
-                self.tile_aggregate,
-            )
+            return TileCoding(self.bins, self.quantiles, self.n_tilings, self.tile_aggregate)
         return TreePartition(self.max_depth, self.min_samples_leaf, self.tree_criterion)
 
-    def get_params(self) -> dict[str, Any]:
-        """Constructor arguments as a JSON-able dict."""
-        return {
-            "alpha": self.alpha,
-            "bins": self.bins,
-            "quantiles": list(self.quantiles),
-            "min_calib": self.min_calib,
-            "max_calib": self.max_calib,
-            "discretiser": self.discretiser,
-            "score": self.score,
-            "target": self.target,
-            "truncation_as_terminal": self.truncation_as_terminal,
-            "quantile": self.quantile,
-            "n_tilings": self.n_tilings,
-            "tile_aggregate": self.tile_aggregate,
-            "max_depth": self.max_depth,
-            "min_samples_leaf": self.min_samples_leaf,
-            "tree_criterion": self.tree_criterion,
-        }
-
     # ------------------------------------------------------------------ fitting
-    def fit(self, t: Transitions, q_fn: QFunction, gamma: float) -> CCDisc:
-        """Score the transitions with ``q_fn`` (the online network) and calibrate every cell."""
-        start = time.perf_counter()
-        eps, valid, n_actions = calibration_scores(
-            t, q_fn, gamma, self.score, self.target, self.truncation_as_terminal
-        )
-        return self.fit_scores(t.obs, t.actions, eps, n_actions, valid, _start=start)
+    def _fit(self, x: np.ndarray, a: np.ndarray, e: np.ndarray, ok: np.ndarray) -> None:
+        """Algorithm 1: discretise, keep the most recent scores per cell, calibrate.
 
-    def fit_scores(
-        self,
-        obs: np.ndarray,
-        actions: np.ndarray,
-        eps: np.ndarray,
-        n_actions: int,
-        valid: np.ndarray | None = None,
-        _start: float | None = None,
-    ) -> CCDisc:
-        """Calibrate from precomputed scores: ``obs`` (N, d), ``actions`` (N,), ``eps`` (N,).
-
-        ``valid`` (N,) bool marks the scores to use (all by default); the grid's lo/hi use
-        all states, as DESIGN §3 specifies "quantiles of t.obs".
+        The grid's lo/hi use all states, as docs/semantics.md#cc-disc-cells-and-fallback specifies "quantiles of t.obs"; the
+        tree is grown on the valid states and their scores.
         """
-        start = time.perf_counter() if _start is None else _start
-        x = np.asarray(obs, dtype=np.float64)
-        if x.ndim != 2 or x.shape[0] == 0:
-            raise ValueError(f"obs must be a non-empty (N, obs_dim) array, got shape {x.shape}")
-        a = np.asarray(actions, dtype=np.int64)
-        e = np.asarray(eps, dtype=np.float64)
-        ok = np.ones(x.shape[0], bool) if valid is None else np.asarray(valid, dtype=bool)
-        if a.shape != (x.shape[0],) or e.shape != a.shape or ok.shape != a.shape:
-            raise ValueError("obs, actions, eps and valid must have matching lengths")
-        if not ok.any():
-            raise ValueError("no valid scores to calibrate on (all episodes incomplete?)")
-        self.n_actions = _check_int("n_actions", n_actions, 1)
-        if a.min() < 0 or a.max() >= self.n_actions:
-            raise ValueError(f"actions must lie in [0, {self.n_actions}), got {a.min()}..{a.max()}")
-        self.obs_dim = x.shape[1]
         disc = self._make_discretiser()
         if isinstance(disc, TreePartition):
             disc.fit(x[ok], e[ok])
@@ -201,10 +150,7 @@ class CCDisc:
         self.cell_small_ = small & calibrated
         self.cell_offset_ = np.where(calibrated, value, self.fallback_)
         self.n_scores_ = int(ok.sum())
-        self.fit_seconds_ = time.perf_counter() - start
         self._build_lookup()
-        self._fitted = True
-        return self
 
     def _build_lookup(self) -> None:
         cal = self.cell_calibrated_
@@ -213,10 +159,6 @@ class CCDisc:
         self._action_range = np.arange(self.n_actions, dtype=np.int64)
 
     # ------------------------------------------------------------------ inference
-    def _check_fitted(self) -> None:
-        if not self._fitted:
-            raise RuntimeError(f"{type(self).__name__} is not fitted: call fit(t, q_fn, gamma)")
-
     def state_codes(self, obs: np.ndarray) -> np.ndarray:
         """(B, obs_dim) -> (B, n_tilings) int64 state codes of the fitted discretiser."""
         self._check_fitted()
@@ -254,10 +196,6 @@ class CCDisc:
         agg = values.max(axis=1) if self.tile_aggregate == "max" else values.mean(axis=1)
         return agg, ~hit.all(axis=1)
 
-    def offsets(self, obs: np.ndarray) -> np.ndarray:
-        """(B, obs_dim) -> (B, n_actions) corrections delta(s, a)."""
-        return self.offsets_with_fallback(obs)[0]
-
     # ------------------------------------------------------------------ reporting and files
     def summary(self) -> dict[str, Any]:
         """Plain JSON-able description of the fitted calibrator."""
@@ -294,20 +232,16 @@ class CCDisc:
         arrays += list(self._disc.get_state()[1].values())
         return int(sum(a.nbytes for a in arrays))
 
-    def _meta(self) -> dict[str, Any]:
+    def _save_meta(self) -> dict[str, Any]:
         disc_params, _ = self._disc.get_state()
         return {
-            "params": self.get_params(),
             "discretiser_state": disc_params,
-            "n_actions": self.n_actions,
-            "obs_dim": self.obs_dim,
             "fallback": self.fallback_,
             "fallback_small": self.fallback_small_,
             "n_scores": self.n_scores_,
-            "fit_seconds": self.fit_seconds_,
         }
 
-    def _arrays(self) -> dict[str, np.ndarray]:
+    def _save_arrays(self) -> dict[str, np.ndarray]:
         _, disc_arrays = self._disc.get_state()
         arrays = {f"disc_{k}": v for k, v in disc_arrays.items()}
         arrays.update(
@@ -319,153 +253,19 @@ class CCDisc:
         )
         return arrays
 
-    def save(self, path: str | os.PathLike[str]) -> None:
-        """Write the fitted calibrator to directory ``path`` (npz + json, no pickle)."""
-        self._check_fitted()
-        save_calibrator(path, type(self).__name__, self._meta(), self._arrays())
-
-    @classmethod
-    def load(cls, path: str | os.PathLike[str]) -> CCDisc:
-        """Read a calibrator written by :meth:`save`; ValueError on a corrupt file."""
-        meta, arrays = load_calibrator(path, cls.__name__)
-        try:
-            cal = cls(**meta["params"])
-            disc_cls = DISCRETISERS[meta["discretiser_state"]["kind"]]
-            disc_arrays = {k[5:]: v for k, v in arrays.items() if k.startswith("disc_")}
-            cal._disc = disc_cls.from_state(meta["discretiser_state"], disc_arrays)
-            cal.n_actions, cal.obs_dim = int(meta["n_actions"]), int(meta["obs_dim"])
-            cal.fallback_ = float(meta["fallback"])
-            cal.fallback_small_ = bool(meta["fallback_small"])
-            cal.n_scores_, cal.fit_seconds_ = int(meta["n_scores"]), float(meta["fit_seconds"])
-            cal.cell_keys_ = arrays["cell_keys"].astype(np.int64)
-            cal.cell_n_ = arrays["cell_n"].astype(np.int64)
-            cal.cell_calibrated_ = arrays["cell_calibrated"].astype(bool)
-            cal.cell_small_ = arrays["cell_small"].astype(bool)
-            cal.cell_offset_ = arrays["cell_offset"].astype(np.float64)
-        except (KeyError, TypeError) as err:
-            raise ValueError(f"{path}: calibrator file is incomplete ({err!r})") from err
-        sizes = {a.shape for a in (cal.cell_n_, cal.cell_calibrated_, cal.cell_offset_)}
-        if sizes != {cal.cell_keys_.shape} or np.any(np.diff(cal.cell_keys_) <= 0):
-            raise ValueError(f"{path}: inconsistent cell tables")
-        cal._build_lookup()
-        cal._fitted = True
-        return cal
-
-
-# ---------------------------------------------------------------------- test-time adaptation
-@dataclass
-class OnlineState:
-    """Per-group online offsets of :class:`AdaptiveCCDisc`.
-
-    ``keys`` (K,) sorted cell keys known so far (fitted cells plus cells met online);
-    ``delta`` (G, K) current offsets; ``visits`` (G, K) online updates so far;
-    ``calibrated`` (K,) True for cells calibrated at fit time.
-    """
-
-    keys: np.ndarray
-    delta: np.ndarray
-    visits: np.ndarray
-    calibrated: np.ndarray
-
-    @property
-    def n_groups(self) -> int:
-        return int(self.delta.shape[0])
-
-
-class AdaptiveCCDisc(CCDisc):
-    """CC-DISC with per-cell offsets updated online (thesis §5.3.5, facts.md).
-
-    delta <- delta + eta_t (1[y < Q(s, a) - delta] - alpha), eta_t = eta / sqrt(n_visits + 1),
-    where n_visits counts this group's earlier online updates of the cell. Every group (one
-    per shift value) starts at the fitted offsets; unseen cells start at the fallback and are
-    added to the state when first updated. Within one batch all updates read the offsets the
-    envs acted with; the j-th update of the same (group, cell) in the batch (0-based, batch
-    order) uses n_visits + j. Supports the "grid" and "tree" discretisers (one cell per state).
-    """
-
-    def __init__(self, *args: Any, eta: float = 0.01, **kwargs: Any) -> None:
-        super().__init__(*args, **kwargs)
-        if self.discretiser == "tile":
-            raise ValueError("AdaptiveCCDisc supports discretiser 'grid' or 'tree', got 'tile'")
-        if not isinstance(eta, int | float) or not eta > 0:
-            raise ValueError(f"eta must be a positive float, got {eta!r}")
-        self.eta = float(eta)
-
-    def get_params(self) -> dict[str, Any]:
-        return {**super().get_params(), "eta": self.eta}
-
-    def start(self, n_groups: int) -> OnlineState:
-        """Fresh online state: every group at the fitted offsets."""
-        self._check_fitted()
-        g = _check_int("n_groups", n_groups, 1)
-        k = self.cell_keys_.size
-        return OnlineState(
-            keys=self.cell_keys_.copy(),
-            delta=np.tile(self.cell_offset_, (g, 1)),
-            visits=np.zeros((g, k), dtype=np.int64),
-            calibrated=self.cell_calibrated_.copy(),
-        )
-
-    def _groups(self, state: OnlineState, groups: np.ndarray, b: int) -> np.ndarray:
-        gr = np.asarray(groups, dtype=np.int64)
-        if gr.shape != (b,) or (b and (gr.min() < 0 or gr.max() >= state.n_groups)):
-            raise ValueError(f"groups must be ({b},) ints in [0, {state.n_groups}), got {gr!r}")
-        return gr
-
-    def online_offsets(
-        self, state: object, obs: np.ndarray, groups: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """(B, obs_dim), (B,) -> ((B, n_actions) current offsets, fallback-initialised mask)."""
-        assert isinstance(state, OnlineState)
-        codes = self.state_codes(obs)[:, 0]
-        gr = self._groups(state, groups, codes.size)
-        keys = codes[:, None] * self.n_actions + np.arange(self.n_actions)  # (B, A)
-        pos = np.minimum(np.searchsorted(state.keys, keys), max(state.keys.size - 1, 0))
-        hit = state.keys[pos] == keys if state.keys.size else np.zeros(keys.shape, bool)
-        delta = np.where(hit, state.delta[gr[:, None], pos], self.fallback_)
-        return delta, ~(hit & state.calibrated[pos])
-
-    def _ensure_keys(self, state: OnlineState, keys: np.ndarray) -> None:
-        """Insert unseen ``keys`` into the state at the fallback (keeps ``keys`` sorted)."""
-        new = np.setdiff1d(keys, state.keys)
-        if new.size == 0:
-            return
-        where = np.searchsorted(state.keys, new)
-        state.keys = np.insert(state.keys, where, new)
-        state.delta = np.insert(state.delta, where, self.fallback_, axis=1)
-        state.visits = np.insert(state.visits, where, 0, axis=1)
-        state.calibrated = np.insert(state.calibrated, where, False)
-
-    def update(
-        self,
-        state: object,
-        obs: np.ndarray,
-        actions: np.ndarray,
-        q_taken: np.ndarray,
-        targets: np.ndarray,
-        groups: np.ndarray,
-    ) -> None:
-        """One online step for every env of the batch (rule in the class docstring)."""
-        assert isinstance(state, OnlineState)
-        keys = self.cell_keys(obs, actions)[:, 0]
-        b = keys.size
-        gr = self._groups(state, groups, b)
-        q = np.asarray(q_taken, dtype=np.float64)
-        y = np.asarray(targets, dtype=np.float64)
-        if q.shape != (b,) or y.shape != (b,):
-            raise ValueError(f"q_taken and targets must have shape ({b},)")
-        self._ensure_keys(state, keys)
-        pos = np.searchsorted(state.keys, keys)
-        delta_now = state.delta[gr, pos]
-        miss = (y < q - delta_now).astype(np.float64)
-        # j = how many earlier entries of this batch update the same (group, cell)
-        pair = gr * state.keys.size + pos
-        order = np.argsort(pair, kind="stable")
-        ps = pair[order]
-        run_start = np.flatnonzero(np.concatenate([[True], ps[1:] != ps[:-1]]))
-        run_len = np.diff(np.concatenate([run_start, [b]]))
-        j = np.empty(b, dtype=np.int64)
-        j[order] = np.arange(b) - np.repeat(run_start, run_len)
-        eta_t = self.eta / np.sqrt(state.visits[gr, pos] + j + 1.0)
-        np.add.at(state.delta, (gr, pos), eta_t * (miss - self.alpha))
-        np.add.at(state.visits, (gr, pos), 1)
+    def _restore(self, meta: dict[str, Any], arrays: dict[str, np.ndarray]) -> None:
+        disc_cls = DISCRETISERS[meta["discretiser_state"]["kind"]]
+        disc_arrays = {k[5:]: v for k, v in arrays.items() if k.startswith("disc_")}
+        self._disc = disc_cls.from_state(meta["discretiser_state"], disc_arrays)
+        self.fallback_ = float(meta["fallback"])
+        self.fallback_small_ = bool(meta["fallback_small"])
+        self.n_scores_ = int(meta["n_scores"])
+        self.cell_keys_ = arrays["cell_keys"].astype(np.int64)
+        self.cell_n_ = arrays["cell_n"].astype(np.int64)
+        self.cell_calibrated_ = arrays["cell_calibrated"].astype(bool)
+        self.cell_small_ = arrays["cell_small"].astype(bool)
+        self.cell_offset_ = arrays["cell_offset"].astype(np.float64)
+        sizes = {a.shape for a in (self.cell_n_, self.cell_calibrated_, self.cell_offset_)}
+        if sizes != {self.cell_keys_.shape} or np.any(np.diff(self.cell_keys_) <= 0):
+            raise ValueError("inconsistent cell tables")
+        self._build_lookup()

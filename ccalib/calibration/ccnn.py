@@ -1,4 +1,4 @@
-"""CC-NN: nearest-neighbour conformal calibration (thesis §4.7, Algorithm 2; DESIGN §3).
+"""CC-NN: nearest-neighbour conformal calibration (thesis §4.7, Algorithm 2; docs/semantics.md#cc-nn).
 
 States are standardised with the mean and population std of ``t.obs`` (a constant
 dimension keeps std 1). By default there is one index per action over the calibration points
@@ -7,24 +7,38 @@ action a. Cut-off for action a = the ``max_distance_quantile`` (linear) quantile
 points of a, of each point's distance to its k-th nearest *other* point; a query whose k-th
 distance exceeds it gets the fallback = the largest offset over all calibration points (each
 from its k nearest others). ``action_as_feature=True`` reproduces the thesis code's geometry:
-one index over [standardised state, standardised action] (facts.md), one global cut-off.
+one index over [standardised state, standardised action] (docs/semantics.md#cc-nn), one global cut-off.
 """
 
 from __future__ import annotations
 
-import os
-import time
 from typing import Any
 
 import numpy as np
 
-from ccalib.calibration.base import QFunction
-from ccalib.calibration.conformal import check_alpha, check_quantile_mode, conformal_rank
-from ccalib.calibration.discretise import check_obs
-from ccalib.calibration.io import load_calibrator, save_calibrator
-from ccalib.calibration.knn import INDEXES, KNNIndex, make_index, query_excluding_self
-from ccalib.calibration.scores import SCORE_KINDS, TARGET_KINDS, calibration_scores, check_choice
-from ccalib.calibration.transitions import Transitions
+from ccalib.calibration.base import BaseCalibrator
+from ccalib.calibration.checks import (
+    check_alpha,
+    check_bool,
+    check_choice,
+    check_float,
+    check_int,
+    check_obs,
+    check_quantile_mode,
+)
+from ccalib.calibration.choices import (
+    INDEX_CHOICES,
+    SCORE_KINDS,
+    SPARSE_ACTIONS,
+    TARGET_KINDS,
+    IndexChoice,
+    QuantileMode,
+    ScoreKind,
+    SparseActions,
+    TargetKind,
+)
+from ccalib.calibration.conformal import conformal_rank
+from ccalib.calibration.knn import KNNIndex, make_index, query_excluding_self
 
 
 def _neighbour_quantile(neighbour_scores: np.ndarray, rank: int) -> np.ndarray:
@@ -32,13 +46,15 @@ def _neighbour_quantile(neighbour_scores: np.ndarray, rank: int) -> np.ndarray:
     return np.partition(neighbour_scores, rank, axis=1)[:, rank]
 
 
-class CCNN:
+class CCNN(BaseCalibrator):
     """Nearest-neighbour conformal calibrator; implements the ``Calibrator`` protocol.
 
-    ``index``: "auto" (measured default), "brute", "kdtree", "ckdtree", "faiss" (exact) or
-    "hnsw" (approximate). ``sparse_actions``: what to do with an action taken by fewer than
-    k + 1 calibration points (too few for a cut-off): "raise" (default) or "fallback" (that
-    action always gets the fallback offset).
+    ``alpha`` in (0, 1); ``k`` >= 1 neighbours; ``max_distance_quantile`` in [0, 1] (0: the
+    smallest k-th-neighbour distance is the cut-off, almost every query falls back; 1: the
+    largest). ``index``: "auto" (measured default), "brute", "kdtree", "ckdtree", "faiss"
+    (exact) or "hnsw" (approximate). ``sparse_actions``: what to do with an action taken by
+    fewer than k + 1 calibration points (too few for a cut-off): "fallback" (default: that
+    action always gets the fallback offset, it is out of distribution) or "raise".
     """
 
     def __init__(
@@ -47,85 +63,29 @@ class CCNN:
         k: int = 50,
         max_distance_quantile: float = 0.9,
         action_as_feature: bool = False,
-        index: str = "auto",
-        score: str = "signed",
-        target: str = "td",
+        index: IndexChoice = "auto",
+        score: ScoreKind = "signed",
+        target: TargetKind = "td",
         truncation_as_terminal: bool = False,
-        quantile: str = "exact",
-        sparse_actions: str = "raise",
+        quantile: QuantileMode = "exact",
+        sparse_actions: SparseActions = "fallback",
     ) -> None:
         self.alpha = check_alpha(alpha)
-        if not isinstance(k, int | np.integer) or isinstance(k, bool) or k < 1:
-            raise ValueError(f"k must be an int >= 1, got {k!r}")
-        self.k = int(k)
-        if not isinstance(max_distance_quantile, int | float) or not (
-            0.0 <= max_distance_quantile <= 1.0
-        ):
-            raise ValueError(
-                f"max_distance_quantile must be a float in [0, 1], got {max_distance_quantile!r}"
-            )
-        self.max_distance_quantile = float(max_distance_quantile)
-        if not isinstance(action_as_feature, bool):
-            raise ValueError(f"action_as_feature must be a bool, got {action_as_feature!r}")
-        self.action_as_feature = action_as_feature
-        self.index = check_choice("index", index, ("auto", *INDEXES))
+        self.k = check_int("k", k, 1)
+        self.max_distance_quantile = check_float(
+            "max_distance_quantile", max_distance_quantile, ge=0.0, le=1.0
+        )
+        self.action_as_feature = check_bool("action_as_feature", action_as_feature)
+        self.index = check_choice("index", index, INDEX_CHOICES)
         self.score = check_choice("score", score, SCORE_KINDS)
         self.target = check_choice("target", target, TARGET_KINDS)
-        self.truncation_as_terminal = bool(truncation_as_terminal)
+        self.truncation_as_terminal = check_bool("truncation_as_terminal", truncation_as_terminal)
         self.quantile = check_quantile_mode(quantile)
-        self.sparse_actions = check_choice("sparse_actions", sparse_actions, ("raise", "fallback"))
-        self._fitted = False
-        self.n_actions = 0
-
-    def get_params(self) -> dict[str, Any]:
-        """Constructor arguments as a JSON-able dict."""
-        return {
-            "alpha": self.alpha,
-            "k": self.k,
-            "max_distance_quantile": self.max_distance_quantile,
-            "action_as_feature": self.action_as_feature,
-            "index": self.index,
-            "score": self.score,
-            "target": self.target,
-            "truncation_as_terminal": self.truncation_as_terminal,
-            "quantile": self.quantile,
-            "sparse_actions": self.sparse_actions,
-        }
+        self.sparse_actions = check_choice("sparse_actions", sparse_actions, SPARSE_ACTIONS)
 
     # ------------------------------------------------------------------ fitting
-    def fit(self, t: Transitions, q_fn: QFunction, gamma: float) -> CCNN:
-        """Score the transitions with ``q_fn`` and build the per-action indexes."""
-        start = time.perf_counter()
-        eps, valid, n_actions = calibration_scores(
-            t, q_fn, gamma, self.score, self.target, self.truncation_as_terminal
-        )
-        return self.fit_scores(t.obs, t.actions, eps, n_actions, valid, _start=start)
-
-    def fit_scores(
-        self,
-        obs: np.ndarray,
-        actions: np.ndarray,
-        eps: np.ndarray,
-        n_actions: int,
-        valid: np.ndarray | None = None,
-        _start: float | None = None,
-    ) -> CCNN:
-        """Calibrate from precomputed scores: ``obs`` (N, d), ``actions`` (N,), ``eps`` (N,)."""
-        start = time.perf_counter() if _start is None else _start
-        x = np.asarray(obs, dtype=np.float64)
-        if x.ndim != 2 or x.shape[0] == 0:
-            raise ValueError(f"obs must be a non-empty (N, obs_dim) array, got shape {x.shape}")
-        a = np.asarray(actions, dtype=np.int64)
-        e = np.asarray(eps, dtype=np.float64)
-        ok = np.ones(x.shape[0], bool) if valid is None else np.asarray(valid, dtype=bool)
-        if a.shape != (x.shape[0],) or e.shape != a.shape or ok.shape != a.shape:
-            raise ValueError("obs, actions, eps and valid must have matching lengths")
-        if not isinstance(n_actions, int | np.integer) or n_actions < 1:
-            raise ValueError(f"n_actions must be an int >= 1, got {n_actions!r}")
-        self.n_actions = int(n_actions)
-        if a.min() < 0 or a.max() >= self.n_actions:
-            raise ValueError(f"actions must lie in [0, {self.n_actions}), got {a.min()}..{a.max()}")
-        self.obs_dim = x.shape[1]
+    def _fit(self, x: np.ndarray, a: np.ndarray, e: np.ndarray, ok: np.ndarray) -> None:
+        """Standardise the states and build the per-action indexes (Algorithm 2)."""
         self.mean_ = x.mean(axis=0)
         std = x.std(axis=0)  # population std (ddof=0), as sklearn's StandardScaler
         self.std_ = np.where(std > 0, std, 1.0)
@@ -135,9 +95,6 @@ class CCNN:
         self.point_actions_ = a[ok]
         self.point_scores_ = e[ok]
         self._build()
-        self.fit_seconds_ = time.perf_counter() - start
-        self._fitted = True
-        return self
 
     def _groups(self) -> list[np.ndarray]:
         """Row numbers (into points_) of each index: one per action, or one for all."""
@@ -187,10 +144,6 @@ class CCNN:
         self.fallback_ = float(np.concatenate(point_offsets).max())
 
     # ------------------------------------------------------------------ inference
-    def _check_fitted(self) -> None:
-        if not self._fitted:
-            raise RuntimeError("CCNN is not fitted: call fit(t, q_fn, gamma) first")
-
     def offsets_with_fallback(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(B, obs_dim) -> ((B, n_actions) offsets, (B, n_actions) bool fallback mask)."""
         self._check_fitted()
@@ -211,10 +164,6 @@ class CCNN:
                 out[~far, a] = _neighbour_quantile(scores, self._rank)
             mask[:, a] = far
         return out, mask
-
-    def offsets(self, obs: np.ndarray) -> np.ndarray:
-        """(B, obs_dim) -> (B, n_actions) corrections delta(s, a)."""
-        return self.offsets_with_fallback(obs)[0]
 
     # ------------------------------------------------------------------ reporting and files
     def summary(self) -> dict[str, Any]:
@@ -237,45 +186,27 @@ class CCNN:
             "fit_seconds": self.fit_seconds_,
         }
 
-    def save(self, path: str | os.PathLike[str]) -> None:
-        """Write the calibration points and scores to directory ``path``; indexes are rebuilt
-        on load (deterministically)."""
-        self._check_fitted()
-        meta = {
-            "params": self.get_params(),
-            "n_actions": self.n_actions,
-            "obs_dim": self.obs_dim,
-            "action_mean": self.action_mean_,
-            "action_std": self.action_std_,
-            "fit_seconds": self.fit_seconds_,
-        }
-        arrays = {
+    def _save_meta(self) -> dict[str, Any]:
+        return {"action_mean": self.action_mean_, "action_std": self.action_std_}
+
+    def _save_arrays(self) -> dict[str, np.ndarray]:
+        """The calibration points and scores; the indexes are rebuilt on load
+        (deterministically)."""
+        return {
             "mean": self.mean_,
             "std": self.std_,
             "points": self.points_,
             "point_actions": self.point_actions_,
             "point_scores": self.point_scores_,
         }
-        save_calibrator(path, type(self).__name__, meta, arrays)
 
-    @classmethod
-    def load(cls, path: str | os.PathLike[str]) -> CCNN:
-        """Read a calibrator written by :meth:`save`; ValueError on a corrupt file."""
-        meta, arrays = load_calibrator(path, cls.__name__)
-        try:
-            nn = cls(**meta["params"])
-            nn.n_actions, nn.obs_dim = int(meta["n_actions"]), int(meta["obs_dim"])
-            nn.action_mean_, nn.action_std_ = float(meta["action_mean"]), float(meta["action_std"])
-            nn.fit_seconds_ = float(meta["fit_seconds"])
-            nn.mean_, nn.std_ = arrays["mean"], arrays["std"]
-            nn.points_ = arrays["points"]
-            nn.point_actions_ = arrays["point_actions"].astype(np.int64)
-            nn.point_scores_ = arrays["point_scores"].astype(np.float64)
-        except (KeyError, TypeError) as err:
-            raise ValueError(f"{path}: calibrator file is incomplete ({err!r})") from err
-        n = nn.point_scores_.shape[0]
-        if nn.points_.shape != (n, nn.obs_dim) or nn.point_actions_.shape != (n,):
-            raise ValueError(f"{path}: inconsistent point arrays")
-        nn._build()
-        nn._fitted = True
-        return nn
+    def _restore(self, meta: dict[str, Any], arrays: dict[str, np.ndarray]) -> None:
+        self.action_mean_, self.action_std_ = float(meta["action_mean"]), float(meta["action_std"])
+        self.mean_, self.std_ = arrays["mean"], arrays["std"]
+        self.points_ = arrays["points"]
+        self.point_actions_ = arrays["point_actions"].astype(np.int64)
+        self.point_scores_ = arrays["point_scores"].astype(np.float64)
+        n = self.point_scores_.shape[0]
+        if self.points_.shape != (n, self.obs_dim) or self.point_actions_.shape != (n,):
+            raise ValueError("inconsistent point arrays")
+        self._build()

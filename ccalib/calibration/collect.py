@@ -1,4 +1,4 @@
-"""Calibration data: greedy rollouts of a frozen agent (thesis §4.6.2 step 1, facts.md).
+"""Calibration data: greedy rollouts of a frozen agent (thesis §4.6.2 step 1, docs/thesis.md#calibration-table-b2).
 
 Episodes run on the batched simulators (``ccalib.envs.make_sim``), ``n_envs`` at a time.
 Episode j starts from the reset seed ``episode_seed(seed, j)``; episodes are written in

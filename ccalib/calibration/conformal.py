@@ -1,11 +1,11 @@
-"""Split-conformal quantiles (thesis §2.2, eq. for ``delta_{1-alpha}``; DESIGN §5).
+"""Split-conformal quantiles (thesis §2.2, eq. for ``delta_{1-alpha}``; docs/semantics.md#conformal-quantile).
 
 Two conventions are supported:
 
 * ``"exact"`` (default): the k-th smallest score, k = ceil((n + 1)(1 - alpha)); +inf when k > n.
   This is the order statistic used by MAPIE, crepes, TorchCP and puncc.
 * ``"reference"``: numpy ``quantile(scores, min(1, k / n), method="higher")``, as the thesis
-  code computed it (facts.md "Calibration"); one rank more conservative in general.
+  code computed it (docs/semantics.md#conformal-quantile); one rank more conservative in general.
 
 The calibrators never use +inf: a set with k > n uses its largest score instead (k clipped to
 n, nominal coverage n / (n + 1)); :func:`conformal_rank` reports which sets were clipped.
@@ -18,25 +18,12 @@ from functools import lru_cache
 
 import numpy as np
 
-QUANTILE_MODES = ("exact", "reference")
+from ccalib.calibration.checks import check_alpha, check_quantile_mode
+from ccalib.calibration.choices import QuantileMode
 
 # (n + 1)(1 - alpha) is often an integer in exact arithmetic (n = 99, alpha = 0.01) but not in
 # floating point; without a tolerance ceil() would then jump one rank too high.
 _CEIL_TOL = 1e-9
-
-
-def check_alpha(alpha: float) -> float:
-    """Validate a miscoverage rate: a float in the open interval (0, 1)."""
-    if not isinstance(alpha, int | float | np.floating) or not 0.0 < float(alpha) < 1.0:
-        raise ValueError(f"alpha must be a float in (0, 1), got {alpha!r}")
-    return float(alpha)
-
-
-def check_quantile_mode(quantile: str) -> str:
-    """Validate the quantile convention name."""
-    if quantile not in QUANTILE_MODES:
-        raise ValueError(f"quantile must be one of {QUANTILE_MODES}, got {quantile!r}")
-    return quantile
 
 
 def conformal_k(n: np.ndarray | int, alpha: float) -> np.ndarray:
@@ -55,13 +42,13 @@ def _reference_rank(n: int, alpha: float) -> int:
 
 
 def conformal_rank(
-    n: np.ndarray | int, alpha: float, quantile: str = "exact"
+    n: np.ndarray | int, alpha: float, quantile: QuantileMode = "exact"
 ) -> tuple[np.ndarray, np.ndarray]:
     """0-based rank of the conformal order statistic in sets of sizes ``n`` (k clipped to n).
 
     Returns ``(rank, small)``, both with the shape of ``n``: ``rank`` int64 in [0, n - 1];
     ``small`` bool, True where k > n (the set is too small for a finite bound and uses its
-    largest score, DESIGN §3 "Too few scores").
+    largest score, docs/semantics.md#too-few-scores-k-clipped-to-n).
     """
     check_quantile_mode(quantile)
     n_arr = np.asarray(n, dtype=np.int64)
@@ -77,11 +64,11 @@ def conformal_rank(
     return rank, small
 
 
-def conformal_quantile(scores: np.ndarray, alpha: float, quantile: str = "exact") -> float:
+def conformal_quantile(scores: np.ndarray, alpha: float, quantile: QuantileMode = "exact") -> float:
     """Conformal (1 - alpha) quantile of a 1-D array of n scores (thesis §2.2).
 
     ``"exact"``: the k-th smallest score, k = ceil((n + 1)(1 - alpha)), or +inf if k > n.
-    ``"reference"``: ``np.quantile(scores, min(1, k / n), method="higher")`` (facts.md), which
+    ``"reference"``: ``np.quantile(scores, min(1, k / n), method="higher")`` (docs/semantics.md#conformal-quantile), which
     returns the maximum when k > n.
     """
     alpha = check_alpha(alpha)
@@ -101,7 +88,7 @@ def conformal_quantile(scores: np.ndarray, alpha: float, quantile: str = "exact"
 
 
 def clipped_conformal_quantile(
-    scores: np.ndarray, alpha: float, quantile: str = "exact"
+    scores: np.ndarray, alpha: float, quantile: QuantileMode = "exact"
 ) -> tuple[float, bool]:
     """The calibrators' rule: like :func:`conformal_quantile` but k clipped to n.
 
@@ -115,7 +102,7 @@ def clipped_conformal_quantile(
 
 
 def grouped_conformal(
-    group: np.ndarray, scores: np.ndarray, alpha: float, quantile: str = "exact"
+    group: np.ndarray, scores: np.ndarray, alpha: float, quantile: QuantileMode = "exact"
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Clipped conformal quantile of the scores of every group, vectorised.
 

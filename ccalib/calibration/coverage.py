@@ -14,7 +14,8 @@ import numpy as np
 from scipy import stats
 
 from ccalib.calibration.base import Calibrator, QFunction
-from ccalib.calibration.conformal import check_alpha, conformal_k
+from ccalib.calibration.checks import check_alpha
+from ccalib.calibration.conformal import conformal_k
 from ccalib.calibration.scores import q_values, td_targets
 from ccalib.calibration.transitions import Transitions
 

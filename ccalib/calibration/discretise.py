@@ -13,28 +13,15 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from ccalib.calibration.checks import check_choice, check_int, check_obs, check_quantiles
+from ccalib.calibration.choices import (
+    TILE_AGGREGATES,
+    TREE_CRITERIA,
+    TileAggregate,
+    TreeCriterion,
+)
+
 _INT64_MAX = np.iinfo(np.int64).max
-
-
-def check_obs(obs: np.ndarray, obs_dim: int, name: str = "obs") -> np.ndarray:
-    """(B, obs_dim) float64 copy of ``obs``; ValueError on a wrong shape."""
-    x = np.asarray(obs, dtype=np.float64)
-    if x.ndim != 2 or x.shape[1] != obs_dim:
-        raise ValueError(f"{name} must have shape (B, {obs_dim}), got {x.shape}")
-    return x
-
-
-def _check_int(name: str, value: object, minimum: int) -> int:
-    if not isinstance(value, int | np.integer) or isinstance(value, bool) or value < minimum:
-        raise ValueError(f"{name} must be an int >= {minimum}, got {value!r}")
-    return int(value)
-
-
-def _check_quantiles(quantiles: tuple[float, float]) -> tuple[float, float]:
-    q = tuple(float(v) for v in quantiles)
-    if len(q) != 2 or not 0.0 <= q[0] < q[1] <= 1.0:
-        raise ValueError(f"quantiles must be (lo, hi) with 0 <= lo < hi <= 1, got {quantiles!r}")
-    return q[0], q[1]
 
 
 def _radix(base: int, dims: int) -> np.ndarray:
@@ -62,15 +49,15 @@ class UniformGrid:
     """Uniform bins between per-dimension quantiles of the calibration states (thesis §2.3).
 
     lo/hi = numpy linear ``quantiles`` of ``obs`` per dimension; bin = clip(floor((x - lo) /
-    (hi - lo) * bins), 0, bins - 1) (DESIGN §3). A degenerate dimension (hi == lo) takes the
+    (hi - lo) * bins), 0, bins - 1) (docs/semantics.md#cc-disc-cells-and-fallback). A degenerate dimension (hi == lo) takes the
     limit of that rule: bin 0 for x <= lo, bins - 1 above.
     """
 
     kind = "grid"
 
     def __init__(self, bins: int = 6, quantiles: tuple[float, float] = (0.1, 0.9)) -> None:
-        self.bins = _check_int("bins", bins, 1)
-        self.quantiles = _check_quantiles(quantiles)
+        self.bins = check_int("bins", bins, 1)
+        self.quantiles = check_quantiles(quantiles)
         self.n_tilings = 1
         self.lo: np.ndarray | None = None
         self.hi: np.ndarray | None = None
@@ -152,13 +139,11 @@ class TileCoding(UniformGrid):
         bins: int = 6,
         quantiles: tuple[float, float] = (0.1, 0.9),
         n_tilings: int = 4,
-        aggregate: str = "max",
+        aggregate: TileAggregate = "max",
     ) -> None:
         super().__init__(bins, quantiles)
-        self.n_tilings = _check_int("n_tilings", n_tilings, 1)
-        if aggregate not in ("max", "mean"):
-            raise ValueError(f"aggregate must be one of ('max', 'mean'), got {aggregate!r}")
-        self.aggregate = aggregate
+        self.n_tilings = check_int("n_tilings", n_tilings, 1)
+        self.aggregate = check_choice("aggregate", aggregate, TILE_AGGREGATES)
 
     def _set(self, lo: np.ndarray, hi: np.ndarray) -> None:
         super()._set(lo, hi)
@@ -220,13 +205,14 @@ class TreePartition:
     _VAR_LEVELS = np.linspace(0.1, 0.9, 9)
 
     def __init__(
-        self, max_depth: int = 6, min_samples_leaf: int = 50, criterion: str = "median"
+        self,
+        max_depth: int = 6,
+        min_samples_leaf: int = 50,
+        criterion: TreeCriterion = "median",
     ) -> None:
-        self.max_depth = _check_int("max_depth", max_depth, 0)
-        self.min_samples_leaf = _check_int("min_samples_leaf", min_samples_leaf, 1)
-        if criterion not in ("median", "variance"):
-            raise ValueError(f"criterion must be one of ('median', 'variance'), got {criterion!r}")
-        self.criterion = criterion
+        self.max_depth = check_int("max_depth", max_depth, 0)
+        self.min_samples_leaf = check_int("min_samples_leaf", min_samples_leaf, 1)
+        self.criterion = check_choice("criterion", criterion, TREE_CRITERIA)
         self.n_tilings = 1
         self.feature: np.ndarray | None = None
 

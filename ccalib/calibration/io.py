@@ -2,6 +2,8 @@
 
 No pickle anywhere: arrays are read with ``allow_pickle=False`` and the JSON records the
 SHA-256 of the npz file, so a truncated, swapped or edited file is rejected with a clear error.
+The same files travel between processes as ``{file name: bytes}`` (:func:`dir_to_files`,
+:func:`files_to_dir`); :func:`saved_class` reads which class wrote them.
 """
 
 from __future__ import annotations
@@ -9,14 +11,18 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import tempfile
+from collections.abc import Callable, Mapping
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 
 FORMAT_VERSION = 1
 META_NAME = "calibrator.json"
 ARRAYS_NAME = "arrays.npz"
+
+T = TypeVar("T")
 
 
 def _sha256(path: Path) -> str:
@@ -69,3 +75,37 @@ def load_calibrator(
     if sorted(arrays) != doc.get("array_names"):
         raise ValueError(f"{npz} holds arrays {sorted(arrays)}, expected {doc.get('array_names')}")
     return doc["meta"], arrays
+
+
+def dir_to_files(save: Callable[[Path], object]) -> dict[str, bytes]:
+    """Run ``save(directory)`` into a temporary directory -> ``{file name: bytes}``."""
+    with tempfile.TemporaryDirectory() as d:
+        target = Path(d) / "calibrator"
+        save(target)
+        return {p.name: p.read_bytes() for p in sorted(target.iterdir()) if p.is_file()}
+
+
+def files_to_dir(files: Mapping[str, bytes], load: Callable[[Path], T]) -> T:
+    """Write ``{file name: bytes}`` into a temporary directory and return ``load(directory)``.
+
+    Only the base name of every file is used, so a name cannot escape the directory."""
+    with tempfile.TemporaryDirectory() as d:
+        target = Path(d) / "calibrator"
+        target.mkdir()
+        for name, blob in files.items():
+            (target / Path(name).name).write_bytes(blob)
+        return load(target)
+
+
+def saved_class(files: Mapping[str, bytes]) -> str:
+    """The class name recorded in the ``calibrator.json`` of ``{file name: bytes}``."""
+    if META_NAME not in files:
+        raise ValueError(f"calibrator files lack {META_NAME} (got {sorted(files)})")
+    try:
+        doc = json.loads(files[META_NAME])
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
+        raise ValueError(f"{META_NAME} is not valid JSON: {err}") from err
+    cls_name = doc.get("class") if isinstance(doc, dict) else None
+    if not isinstance(cls_name, str):
+        raise ValueError(f"{META_NAME} names no calibrator class")
+    return cls_name

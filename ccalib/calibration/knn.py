@@ -14,9 +14,8 @@ from typing import Protocol
 
 import numpy as np
 
-EXACT_INDEXES = ("brute", "kdtree", "ckdtree", "faiss")
-APPROX_INDEXES = ("hnsw",)
-INDEXES = (*EXACT_INDEXES, *APPROX_INDEXES)
+from ccalib.calibration.choices import INDEXES
+
 # chosen by benchmarks/bench_calibration.py (see benchmarks/results/calibration.md)
 DEFAULT_INDEX = "ckdtree"
 

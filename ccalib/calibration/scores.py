@@ -1,7 +1,7 @@
-"""Nonconformity scores and their targets (thesis §4.5.1, §5.3.2-5.3.3; DESIGN §5).
+"""Nonconformity scores and their targets (thesis §4.5.1, §5.3.2-5.3.3; docs/semantics.md#td-target-and-truncation).
 
 TD target (default): y = r + gamma (1 - terminated) max_a' Q(s', a'); a time-limit truncation
-bootstraps unless ``truncation_as_terminal`` (the thesis code's behaviour, facts.md).
+bootstraps unless ``truncation_as_terminal`` (the thesis code's behaviour, docs/semantics.md#td-target-and-truncation).
 MC target: the discounted return to the episode end, computed backward per episode; an
 episode whose last transition is neither terminated nor truncated (the trailing, incomplete
 episode of a buffer) is dropped; an episode ending in truncation uses the discounted return
@@ -11,28 +11,17 @@ Signed score: Q(s, a) - y (one-sided lower bound); unsigned: |Q(s, a) - y|.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 from scipy.signal import lfilter
 
-from ccalib.calibration.base import QFunction
+from ccalib.calibration.checks import check_choice, check_gamma
+from ccalib.calibration.choices import SCORE_KINDS, TARGET_KINDS, ScoreKind, TargetKind
 from ccalib.calibration.transitions import Transitions
 
-SCORE_KINDS = ("signed", "unsigned")
-TARGET_KINDS = ("td", "mc")
-
-
-def check_choice(name: str, value: object, allowed: tuple[str, ...]) -> str:
-    """Raise ValueError unless ``value`` is one of ``allowed``."""
-    if value not in allowed:
-        raise ValueError(f"{name} must be one of {allowed}, got {value!r}")
-    return str(value)
-
-
-def check_gamma(gamma: float) -> float:
-    """A discount factor in [0, 1]."""
-    if not isinstance(gamma, int | float | np.floating) or not 0.0 <= float(gamma) <= 1.0:
-        raise ValueError(f"gamma must be a float in [0, 1], got {gamma!r}")
-    return float(gamma)
+QFunction = Callable[[np.ndarray], np.ndarray]
+"""``q_fn(obs)``: (B, obs_dim) float32 -> (B, n_actions) float Q-values, no gradients."""
 
 
 def q_values(q_fn: QFunction, obs: np.ndarray, batch_size: int = 8192) -> np.ndarray:
@@ -90,8 +79,8 @@ def scores(
     t: Transitions,
     q_fn: QFunction,
     gamma: float,
-    score: str = "signed",
-    target: str = "td",
+    score: ScoreKind = "signed",
+    target: TargetKind = "td",
     truncation_as_terminal: bool = False,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Nonconformity scores of the transitions (thesis §4.5.1).
@@ -107,8 +96,8 @@ def calibration_scores(
     t: Transitions,
     q_fn: QFunction,
     gamma: float,
-    score: str = "signed",
-    target: str = "td",
+    score: ScoreKind = "signed",
+    target: TargetKind = "td",
     truncation_as_terminal: bool = False,
 ) -> tuple[np.ndarray, np.ndarray, int]:
     """What a calibrator's ``fit`` starts from: :func:`scores` plus the number of actions

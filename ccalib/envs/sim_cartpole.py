@@ -15,7 +15,7 @@ class BatchedCartPole(NumpySim):
 
     ``physics="reference"`` keeps ``polemass_length`` = 0.05 and ``total_mass`` = 1.1 at their
     nominal values whatever the shift (as ``setattr`` in the thesis code did); ``"consistent"``
-    recomputes them from the shifted masses and length (DESIGN §5).
+    recomputes them from the shifted masses and length (docs/semantics.md#cartpole-length-shift-physics).
     """
 
     env_id = "CartPole-v1"

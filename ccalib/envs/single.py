@@ -1,6 +1,6 @@
 """Single gymnasium environments with physical shifts applied (thesis §5.1).
 
-Two physics modes (DESIGN §5):
+Two physics modes (docs/semantics.md#cartpole-length-shift-physics):
 
 - ``"reference"`` reproduces the thesis code: ``setattr`` on the unwrapped env only, so
   quantities that gymnasium derives once in ``__init__`` (CartPole's ``polemass_length``

@@ -1,7 +1,7 @@
 """Shiftable physical parameters, their valid ranges and the thesis shift grids.
 
 The thesis (§5.1, Table B.2) shifts one physical attribute per environment; the ranges of the
-other parameters follow the CARL benchmark (see ``reference/facts.md``).
+other parameters follow the CARL benchmark (see ``docs/thesis.md#other-shiftable-parameters``).
 """
 
 from __future__ import annotations
@@ -110,7 +110,7 @@ SHIFTS: dict[str, ShiftSpec] = {
     "Acrobot-v1": PARAMETERS["Acrobot-v1"]["LINK_LENGTH_1"],
     "LunarLander-v3": PARAMETERS["LunarLander-v3"]["gravity"],
 }
-"""``SHIFTS[env_id]``: the parameter the thesis shifts (thesis §5.1, facts.md)."""
+"""``SHIFTS[env_id]``: the parameter the thesis shifts (thesis §5.1, docs/thesis.md#environments-and-shift-grids)."""
 
 PHYSICS_MODES: tuple[str, ...] = ("consistent", "reference")
 
@@ -161,7 +161,7 @@ def validate_shift(env_id: str, param: str, values: float | Iterable[float] | np
 
 
 def thesis_grid(env_id: str) -> np.ndarray:
-    """The thesis shift grid of ``SHIFTS[env_id].param`` (facts.md), rounded to 10 decimals.
+    """The thesis shift grid of ``SHIFTS[env_id].param`` (docs/thesis.md#environments-and-shift-grids), rounded to 10 decimals.
 
     Returns (n,) float64: CartPole n=15, Acrobot n=16, MountainCar n=17, LunarLander n=24.
     """

@@ -4,7 +4,7 @@ The evaluation protocol of thesis §5.1: per seed ``i`` and shift value ``j`` th
 ratio ``x_ij = (mu_c - r_min) / (mu_u - r_min)``; per shift value the interquartile mean (IQM)
 over seeds (Agarwal et al. 2021, as rliable: ``scipy.stats.trim_mean(x, 0.25)``); the headline
 number is the mean over shift values of the per-shift IQMs, and its confidence interval
-bootstraps that whole statistic, resampling seeds jointly across shift values (DESIGN §5; the
+bootstraps that whole statistic, resampling seeds jointly across shift values (docs/semantics.md#headline-number-and-its-confidence-interval; the
 reference code averaged per-shift CI bounds, which is not a CI).
 
 Modules: :mod:`~ccalib.stats.ratios` (ratios, IQM, headline), :mod:`~ccalib.stats.bootstrap`

@@ -13,7 +13,7 @@ def seed_filter(
 ) -> tuple[list[int], list[int]]:
     """Keep a seed iff its uncalibrated agent's nominal mean return >= ``threshold``.
 
-    (Thesis §5.1 / Table B.3; DESIGN §5: the reference kept a seed if any column passed.)
+    (Thesis §5.1 / Table B.3; docs/semantics.md#seed-filter: the reference kept a seed if any column passed.)
 
     Returns:
         ``(kept, dropped)``: sorted seed lists.
@@ -37,7 +37,7 @@ def flag_below_r_min(
     (mean returns) is below ``r_min``, where the improvement ratio is not meaningful.
 
     Such rows are reported, not used: :func:`~ccalib.stats.summarise` skips rows whose
-    ``below_r_min`` is True (facts.md: Acrobot returns reach -500 with r_min = -200).
+    ``below_r_min`` is True (docs/thesis.md: Acrobot returns reach -500 with r_min = -200).
     """
     if not np.isfinite(r_min):
         raise ValueError(f"r_min must be a finite number; got {r_min!r}")

@@ -1,7 +1,7 @@
 """Two-sided seed-bootstrap confidence intervals: percentile and BCa (thesis §5.1).
 
 The headline interval bootstraps the whole headline statistic, resampling seeds jointly
-across shift values (DESIGN §5; the reference code averaged per-shift CI bounds, which is not
+across shift values (docs/semantics.md#headline-number-and-its-confidence-interval; the reference code averaged per-shift CI bounds, which is not
 a CI). With one seed the bootstrap distribution is a point mass, so the interval is
 ``(x, x)`` and a :class:`DegenerateIntervalWarning` says so.
 """
@@ -35,7 +35,7 @@ def bootstrap_ci(
     *,
     nan_policy: NanPolicy = "raise",
 ) -> tuple[np.ndarray | float, np.ndarray | float]:
-    """Two-sided bootstrap confidence interval over seeds (thesis §5.1, DESIGN §3/§5).
+    """Two-sided bootstrap confidence interval over seeds (thesis §5.1, docs/semantics.md#bootstrap).
 
     Args:
         ratios: (n_seeds,) or (n_seeds, n_shifts) per-seed improvement ratios. Seeds (axis 0)

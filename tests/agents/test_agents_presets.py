@@ -1,4 +1,4 @@
-"""Presets equal thesis Table B.1 / B.3 (facts.md) and rl-zoo3; overrides and validation."""
+"""Presets equal thesis Table B.1 / B.3 (docs/thesis.md) and rl-zoo3; overrides and validation."""
 
 from __future__ import annotations
 
@@ -13,9 +13,9 @@ from ccalib import envs
 from ccalib.agents import ALGOS, ENV_IDS, PRESETS, R_MIN, REWARD_THRESHOLDS, resolve_hparams
 from ccalib.agents.presets import validate_hparams
 
-FACTS = Path("/work/shared/reference/facts.md")
+FACTS = Path(__file__).resolve().parents[2] / "docs" / "thesis.md"
 ENV_COLUMNS = ("Acrobot-v1", "CartPole-v1", "LunarLander-v3", "MountainCar-v0")
-# Thesis Table B.1 as transcribed in facts.md, column order Acrobot, CartPole, LunarLander,
+# Thesis Table B.1 as transcribed in docs/thesis.md, column order Acrobot, CartPole, LunarLander,
 # MountainCar. Independent of the package's table: typed in again from the reference.
 TABLE_B1 = {
     "total_timesteps": (100_000, 50_000, 100_000, 120_000),
@@ -78,7 +78,7 @@ def _first_number(cell: str) -> float:
     return float(match.group(1).replace(",", ""))
 
 
-@pytest.mark.skipif(not FACTS.exists(), reason="reference/facts.md not available")
+@pytest.mark.skipif(not FACTS.exists(), reason="docs/thesis.md not available")
 def test_presets_equal_every_cell_of_facts_md_table() -> None:
     text = FACTS.read_text()
     section = text.split("## Agents", 1)[1].split("\n\n", 2)[1]

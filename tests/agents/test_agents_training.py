@@ -261,7 +261,7 @@ def test_callback_is_passed_to_learn() -> None:
 
 
 def test_time_limit_truncation_bootstraps_in_training_targets() -> None:
-    """DESIGN.md §5: a time-limit truncation is not terminal in the TD target. MountainCar's
+    """docs/semantics.md#td-target-and-truncation: a time-limit truncation is not terminal in the TD target. MountainCar's
     first episode under exploration always hits the 200-step limit at buffer index 199."""
     buffer = trained("MountainCar-v0", "dqn").model.replay_buffer
     assert buffer.dones[199, 0] == 1 and buffer.timeouts[199, 0] == 1

@@ -270,6 +270,9 @@ def test_misuse_errors() -> None:
         ({"discretiser": "tile", "tile_aggregate": "min"}, "aggregate"),
         ({"discretiser": "tree", "tree_criterion": "gini"}, "criterion"),
         ({"quantiles": (0.9, 0.1)}, "quantiles"),
+        ({"bins": 1001}, "bins"),
+        ({"discretiser": "grid", "tree_criterion": "gini"}, "tree_criterion"),  # checked anyway
+        ({"discretiser": "tree", "n_tilings": 0}, "n_tilings"),
     ]:
         with pytest.raises(ValueError, match=name):
             CCDisc(**kwargs)

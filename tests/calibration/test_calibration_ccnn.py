@@ -10,7 +10,7 @@ from ccalib.calibration import CCNN, Calibrator, scores
 
 
 def _brute(t, eps, query, k, alpha, dq, n_actions, action_as_feature=False):
-    """Slow reference: full sorts per point and per query (DESIGN §3 CC-NN bullet)."""
+    """Slow reference: full sorts per point and per query (docs/semantics.md#cc-nn)."""
     x = t.obs.astype(np.float64)
     mean, std = x.mean(axis=0), x.std(axis=0)
     z = (x - mean) / std
@@ -112,8 +112,9 @@ def test_sparse_actions() -> None:
     t = type(t)(**arrays)
     q_fn = mlp_q(2, 3)
     with pytest.raises(ValueError, match="action 2 has 5"):
-        CCNN(k=10).fit(t, q_fn, 0.99)
-    nn = CCNN(k=10, sparse_actions="fallback").fit(t, q_fn, 0.99)
+        CCNN(k=10, sparse_actions="raise").fit(t, q_fn, 0.99)
+    nn = CCNN(k=10).fit(t, q_fn, 0.99)  # "fallback" is the default
+    assert nn.sparse_actions == "fallback"
     off, mask = nn.offsets_with_fallback(rng.standard_normal((7, 2)))
     assert mask[:, 2].all() and np.all(off[:, 2] == nn.summary()["fallback"])
     # when no action has k + 1 points there is no offset to fall back to: a clear error
@@ -126,15 +127,21 @@ def test_misuse_errors() -> None:
     with pytest.raises(RuntimeError, match="not fitted"):
         CCNN().offsets(query)
     with pytest.raises(ValueError, match="k=50 needs at least"):
-        CCNN(k=50).fit(t, q_fn, 0.99)  # ~50 points per action
+        CCNN(k=50, sparse_actions="raise").fit(t, q_fn, 0.99)  # ~50 points per action
     with pytest.raises(ValueError, match="alpha"):
         CCNN(alpha=0.0)
     with pytest.raises(ValueError, match="k must"):
         CCNN(k=0)
     with pytest.raises(ValueError, match="max_distance_quantile"):
         CCNN(max_distance_quantile=1.5)
+    with pytest.raises(ValueError, match="max_distance_quantile"):
+        CCNN(max_distance_quantile=-0.1)
     with pytest.raises(ValueError, match="index"):
         CCNN(index="annoy")
+    with pytest.raises(ValueError, match="sparse_actions"):
+        CCNN(sparse_actions="ignore")
+    with pytest.raises(ValueError, match="truncation_as_terminal"):
+        CCNN(truncation_as_terminal="yes")  # type: ignore[arg-type]
     nn = CCNN(k=5).fit(t, q_fn, 0.99)
     with pytest.raises(ValueError, match="obs must have shape"):
         nn.offsets(np.zeros((2, 5)))

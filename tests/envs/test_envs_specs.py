@@ -1,4 +1,4 @@
-"""Shift specs, thesis grids and make_env (thesis §5.1, facts.md, DESIGN §3/§5)."""
+"""Shift specs, thesis grids and make_env (thesis §5.1; docs/thesis.md, docs/architecture.md#stable-public-interfaces, docs/semantics.md#cartpole-length-shift-physics)."""
 
 from __future__ import annotations
 

@@ -3,9 +3,10 @@ server when ``CCALIB_TEST_POSTGRES_URL`` names one (``.ci/run`` starts it), real
 
 from __future__ import annotations
 
+import contextlib
 import os
 import uuid
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -68,22 +69,29 @@ def db_url(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[str]:
         yield request.getfixturevalue("postgres_url")
 
 
+@pytest.fixture
+def closing() -> Iterator[Callable[[Any], Any]]:
+    """``closing(ws)`` returns the workspace (or store) ``ws`` and closes it when the test ends."""
+    with contextlib.ExitStack() as stack:
+        yield stack.enter_context
+
+
 @pytest.fixture(scope="session")
-def tiny_run(ray_local: None, tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
-    """The tiny experiment, run once per session, uninterrupted, on SQLite with MLflow."""
+def tiny_run(ray_local: None, tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Any]]:
+    """The tiny experiment, run once per session, uninterrupted, on SQLite with MLflow (the
+    workspace, its store and tracker stay open for the session)."""
     from service.queries import ratios_frame
     from service.scheduler import Driver
     from service.spec import parse_spec
     from service.workspace import Workspace
 
-    ws = Workspace.resolve(tmp_path_factory.mktemp("tiny") / "ws")
-    store = ws.store()
-    tracker = ws.tracker(store)
-    summary = Driver(store, ws.artefacts(), tracker).run(parse_spec(TINY_SPEC))
-    return {
-        "workspace": ws,
-        "store": store,
-        "tracker": tracker,
-        "summary": summary,
-        "ratios": ratios_frame(store, summary.experiment_id),
-    }
+    with Workspace.resolve(tmp_path_factory.mktemp("tiny") / "ws") as ws:
+        store, tracker = ws.store(), ws.tracker()
+        summary = Driver(store, ws.artefacts(), tracker).run(parse_spec(TINY_SPEC))
+        yield {
+            "workspace": ws,
+            "store": store,
+            "tracker": tracker,
+            "summary": summary,
+            "ratios": ratios_frame(store, summary.experiment_id),
+        }

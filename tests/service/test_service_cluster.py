@@ -175,7 +175,8 @@ def test_a_node_lost_mid_job_is_survived(
     worker.wait(timeout=30)
     status, logs = _wait_for_job(api, job_id)
     assert status == JobStatus.SUCCEEDED, logs
-    jobs = Store(sqlite_url(tmp_path / "ws" / "results.db")).jobs()
+    with Store(sqlite_url(tmp_path / "ws" / "results.db")) as store:
+        jobs = store.jobs()
     assert len(jobs) == 12 and {j.status for j in jobs} == {"done"}
     assert len({j.node_id for j in jobs if j.kind == "train"}) == 1  # all on the head in the end
 
@@ -208,8 +209,8 @@ def test_submit_to_a_two_node_cluster_uses_both_nodes(
     logs = client.get_job_logs(job_id)
     assert status == JobStatus.SUCCEEDED, logs
     assert "ran 12 jobs" in logs and "report:" in logs
-    store = Store(sqlite_url(workspace / "results.db"))
-    jobs = store.jobs()
+    with Store(sqlite_url(workspace / "results.db")) as store:
+        jobs = store.jobs()
     assert len(jobs) == 12 and {j.status for j in jobs} == {"done"}
     # the two concurrently trained agents ran on different nodes: both nodes did work
     assert len({j.node_id for j in jobs}) == 2

@@ -3,6 +3,7 @@ in CI) and a real MLflow store, in a temporary workspace."""
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -20,16 +21,16 @@ from service.workspace import Workspace
 
 
 @pytest.fixture(params=["sqlite", pytest.param("postgresql", marks=pytest.mark.postgres)])
-def first_run(request: pytest.FixtureRequest, tiny_run: dict[str, Any]) -> dict[str, Any]:
+def first_run(request: pytest.FixtureRequest, tiny_run: dict[str, Any]) -> Iterator[dict[str, Any]]:
     """The session's SQLite run, or a fresh run against PostgreSQL."""
     if request.param == "sqlite":
-        return tiny_run
+        yield tiny_run
+        return
     url = request.getfixturevalue("postgres_url")
-    ws = Workspace.resolve(request.getfixturevalue("tmp_path") / "ws", db=url)
-    store = ws.store()
-    tracker = ws.tracker(store)
-    summary = Driver(store, ws.artefacts(), tracker).run(parse_spec(TINY_SPEC))
-    return {"workspace": ws, "store": store, "tracker": tracker, "summary": summary}
+    with Workspace.resolve(request.getfixturevalue("tmp_path") / "ws", db=url) as ws:
+        store, tracker = ws.store(), ws.tracker()
+        summary = Driver(store, ws.artefacts(), tracker).run(parse_spec(TINY_SPEC))
+        yield {"workspace": ws, "store": store, "tracker": tracker, "summary": summary}
 
 
 def test_tiny_experiment_end_to_end(first_run: dict[str, Any], tmp_path: Path) -> None:
@@ -124,7 +125,9 @@ def test_tiny_experiment_end_to_end(first_run: dict[str, Any], tmp_path: Path) -
         cov["cell_visits"].sum() == 2 * 1000
         and ((cov["cell_coverage"] >= 0) & (cov["cell_coverage"] <= 1)).all()
     )
-    folder = write_report(store, rep, ws.reports, tracker)
+    folder = write_report(store, rep, ws.reports)
+    assert not client.search_runs([exp.experiment_id], "tags.`ccalib.kind` = 'report'")
+    tracker.log_report(rep.experiment_id, rep.spec, headline, folder)  # MLflow is the caller's
     for name in (
         "report.md",
         "ratios.csv",
@@ -146,6 +149,11 @@ def test_tiny_experiment_end_to_end(first_run: dict[str, Any], tmp_path: Path) -
     assert float(row.split("|")[column]) == pytest.approx(want, abs=0.05)
     reports = client.search_runs([exp.experiment_id], "tags.`ccalib.kind` = 'report'")
     assert len(reports) == 1
+    assert reports[0].data.metrics["dqn/cc-disc/iqm"] == pytest.approx(
+        headline["dqn/cc-disc"]["iqm"]
+    )
+    logged = {a.path for a in client.list_artifacts(reports[0].info.run_id, "report")}
+    assert {"report/report.md", "report/ratios.csv", "report/ratio-dqn.png"} <= logged
 
 
 def test_report_cli_compares_experiments_and_rejects_unknown_names(

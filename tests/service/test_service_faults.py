@@ -13,6 +13,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -28,6 +29,8 @@ from service.scheduler import Driver
 from service.spec import parse_spec
 from service.workspace import Workspace
 
+Closing = Callable[[Workspace], Workspace]
+
 ROOT = Path(__file__).resolve().parents[2]
 
 
@@ -42,9 +45,9 @@ def _copy_workspace(src: Workspace, dst: Path) -> Workspace:
 
 
 def test_corrupt_model_fails_its_jobs_blocks_dependants_and_the_rest_completes(
-    tiny_run: dict[str, Any], tmp_path: Path
+    tiny_run: dict[str, Any], tmp_path: Path, closing: Closing
 ) -> None:
-    ws = _copy_workspace(tiny_run["workspace"], tmp_path / "ws")
+    ws = closing(_copy_workspace(tiny_run["workspace"], tmp_path / "ws"))
     store = ws.store()
     with store.session() as s:
         agent = s.scalars(select(Agent).where(Agent.seed == 0)).one()
@@ -77,13 +80,13 @@ def test_corrupt_model_fails_its_jobs_blocks_dependants_and_the_rest_completes(
 
 
 def test_a_worker_killed_mid_job_is_retried_and_the_experiment_completes(
-    ray_local: None, tmp_path: Path
+    ray_local: None, tmp_path: Path, closing: Closing
 ) -> None:
     spec = copy.deepcopy(TINY_SPEC)
     spec["name"] = "tiny-worker-kill"
     spec["agents"]["seeds"] = [7]
     spec["agents"]["overrides"]["total_timesteps"] = 3000
-    ws = Workspace.resolve(tmp_path / "ws")
+    ws = closing(Workspace.resolve(tmp_path / "ws"))
     store = ws.store()
     killed: list[int] = []
 
@@ -111,11 +114,11 @@ def test_a_worker_killed_mid_job_is_retried_and_the_experiment_completes(
 
 
 def test_driver_killed_with_sigkill_resumes_to_the_same_ratios(
-    tiny_run: dict[str, Any], tmp_path: Path
+    tiny_run: dict[str, Any], tmp_path: Path, closing: Closing
 ) -> None:
     spec_path = tmp_path / "tiny.yaml"
     spec_path.write_text(yaml.safe_dump(TINY_SPEC))
-    ws = Workspace.resolve(tmp_path / "ws")
+    ws = closing(Workspace.resolve(tmp_path / "ws"))
     driver = subprocess.Popen(
         [sys.executable, "-m", "service.cli", "run", str(spec_path), "-w", str(ws.root),
          "--num-cpus", "2", "--no-progress"],
@@ -147,7 +150,7 @@ def test_driver_killed_with_sigkill_resumes_to_the_same_ratios(
     assert 3 <= len(done_before) < 12, before
     assert "running" in before.values() or len(done_before) < 12
 
-    resumed = Driver(store, ws.artefacts(), ws.tracker(store)).run(parse_spec(TINY_SPEC))
+    resumed = Driver(store, ws.artefacts(), ws.tracker()).run(parse_spec(TINY_SPEC))
     assert resumed.ok, resumed.failed
     # no finished job is redone: the resumed driver ran exactly the unfinished ones
     assert sum(resumed.executed.values()) == 12 - len(done_before)
@@ -181,11 +184,13 @@ def test_ccalib_resume_continues_from_the_database(
     assert missing.returncode == 2 and "no experiment named 'nope'" in missing.stderr
 
 
-def test_queries_work_while_an_experiment_runs(ray_local: None, tmp_path: Path) -> None:
+def test_queries_work_while_an_experiment_runs(
+    ray_local: None, tmp_path: Path, closing: Closing
+) -> None:
     spec = copy.deepcopy(TINY_SPEC)
     spec["name"] = "tiny-concurrent-query"
     spec["agents"]["seeds"] = [11]
-    ws = Workspace.resolve(tmp_path / "ws")
+    ws = closing(Workspace.resolve(tmp_path / "ws"))
     store = ws.store()
     answers: list[int] = []
     errors: list[BaseException] = []
@@ -214,7 +219,7 @@ def test_queries_work_while_an_experiment_runs(ray_local: None, tmp_path: Path) 
 
 
 def test_a_partial_mlflow_run_left_by_a_killed_driver_is_replaced(
-    tiny_run: dict[str, Any], tmp_path: Path
+    tiny_run: dict[str, Any], tmp_path: Path, closing: Closing
 ) -> None:
     """The driver died after creating a job's MLflow run but before recording it: on
     catch-up the job gets exactly one (complete) run."""
@@ -222,12 +227,12 @@ def test_a_partial_mlflow_run_left_by_a_killed_driver_is_replaced(
 
     from service.models import TrackingRun
 
-    ws = _copy_workspace(tiny_run["workspace"], tmp_path / "ws")
+    ws = closing(_copy_workspace(tiny_run["workspace"], tmp_path / "ws"))
     store = ws.store()
     with store.session() as s:
         train = s.scalars(select(Job).where(Job.kind == "train")).first()
         s.execute(delete(TrackingRun))  # the copy's MLflow store is new and empty
-    tracker = ws.tracker(store)
+    tracker = ws.tracker()
     spec = parse_spec(TINY_SPEC)
     mlflow_exp = tracker.experiment_id(spec.name)
     partial = tracker.client.create_run(mlflow_exp, tags={"ccalib.job_key": train.key})

@@ -12,7 +12,16 @@ import pytest
 import yaml
 from tiny_spec import TINY_SPEC
 
-from service.spec import SpecError, load_spec, parse_spec
+from service.spec import (
+    METHOD_SPECS,
+    CCDiscSpec,
+    CCNNSpec,
+    ExperimentSpec,
+    SpecError,
+    load_spec,
+    parse_spec,
+    validate_method,
+)
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -68,6 +77,27 @@ def test_spec_hash_is_canonical() -> None:
             "greater than 0",
         ),
         (_with("calibration.methods.0.name", "cc-foo"), "calibration.methods.0", "method name"),
+        (_with("calibration.methods.0.bins", 2000), "calibration.methods.0.bins", "1000"),
+        (
+            _with("calibration.methods.0.quantiles", [0.9, 0.1]),
+            "calibration.methods.0.quantiles",
+            "0 <= lo < hi <= 1",
+        ),
+        (
+            _with("calibration.methods.0.min_calib", 900),
+            "calibration.methods.0",
+            "min_calib (900) must not exceed max_calib (100)",
+        ),
+        (
+            _with("calibration.methods.1.max_distance_quantile", 1.5),
+            "calibration.methods.1.max_distance_quantile",
+            "less than or equal to 1",
+        ),
+        (
+            _with("calibration.methods.1.sparse_actions", "skip"),
+            "calibration.methods.1.sparse_actions",
+            "'fallback'",
+        ),
         (_with("calibration.methods.1.k", 5000), "calibration", "larger than the calibration set"),
         (_with("evaluation.shift.values", []), "evaluation.shift.values", "empty"),
         (_with("evaluation.shift.values", [0.5, -0.3]), "evaluation.shift.values", "-0.3"),
@@ -134,3 +164,123 @@ def test_physics_mode_changes_calibration_and_evaluation_but_not_the_agents() ->
     train = {k for k, j in consistent.items() if j.kind == "train"}
     assert train == {k for k, j in reference.items() if j.kind == "train"}
     assert not (set(consistent) - train) & set(reference)  # everything else is new
+
+
+# ---- the method models are derived from the library's registry ----
+
+
+def test_method_spec_defaults_are_the_library_defaults() -> None:
+    from ccalib.calibration.registry import (
+        METHOD_NAMES,
+        make_calibrator,
+        method_params,
+        option_names,
+        spec_fields,
+    )
+
+    assert set(METHOD_SPECS) == set(METHOD_NAMES)
+    for name, model in METHOD_SPECS.items():
+        assert set(model.model_fields) == {"name", "label", "options", *spec_fields(name)}
+        params = method_params(name)
+        library = make_calibrator(name, {}).get_params()
+        spec = model.model_validate({"name": name}).calibrator_params()
+        for field in spec_fields(name):
+            info = model.model_fields[field]
+            assert info.default == params[field].default, (name, field)
+            assert info.annotation == params[field].annotation, (name, field)
+            if field in library:  # "adaptive" selects the class, it is no constructor argument
+                assert spec[field] == library[field], (name, field)
+        assert set(spec) == set(spec_fields(name))  # options enter a key only when given
+        assert set(library) - set(spec) <= set(option_names(name))
+    assert CCNNSpec.model_fields["sparse_actions"].default == "fallback"
+    assert CCDiscSpec.model_config["extra"] == "forbid" and CCDiscSpec.model_config["frozen"]
+
+
+def test_every_accepted_method_name_is_registered() -> None:
+    import typing
+
+    from ccalib.calibration.registry import METHOD_NAMES, make_calibrator
+    from service.planner import plan
+
+    methods = ExperimentSpec.model_fields["calibration"].annotation.model_fields["methods"]
+    (member,) = typing.get_args(methods.annotation)  # list[Annotated[A | B, discriminator]]
+    models = typing.get_args(typing.get_args(member)[0])
+    tags = {typing.get_args(m.model_fields["name"].annotation)[0] for m in models}
+    assert tags == set(METHOD_SPECS) == set(METHOD_NAMES)
+    for name in METHOD_NAMES:  # the planner plans it, the workers build it
+        spec = parse_spec({**TINY_SPEC, "calibration": {"methods": [{"name": name}]}})
+        jobs = [j for j in plan(spec) if j.kind == "calibrate"]
+        assert jobs and all(j.payload["method"] == name for j in jobs)
+        make_calibrator(name, jobs[0].payload["params"])
+    sweeps = pytest.importorskip("service.sweeps.spec")
+    assert set(sweeps.METHOD_SPECS) == set(METHOD_NAMES)
+    sweep_method = sweeps.SweepSpec.model_fields["method"].annotation
+    assert set(typing.get_args(sweep_method)) == set(METHOD_NAMES)
+
+
+@pytest.mark.parametrize(
+    ("options", "field", "words"),
+    [
+        ({"n_tilings": 0}, "options.n_tilings", ["n_tilings", "greater than or equal to 1", "0"]),
+        ({"tile_aggregate": "min"}, "options.tile_aggregate", ["'max', 'mean'", "'min'"]),
+        ({"n_tiles": 4}, "options.n_tiles", ["unknown option 'n_tiles'", "allowed: n_tilings"]),
+        ({"alpha": 0.2}, "options.alpha", ["alpha is a field", "0.2"]),
+        ({"eta": 0.1}, "options.eta", ["only with adaptive: true", "0.1"]),
+    ],
+)
+def test_bad_options_name_field_value_and_allowed(
+    options: dict[str, Any], field: str, words: list[str]
+) -> None:
+    with pytest.raises(SpecError) as info:
+        parse_spec(_with("calibration.methods.0.options", options))
+    errors = dict(info.value.errors)
+    message = errors[f"calibration.methods.0.{field}"]
+    for w in words:
+        assert w in message, message
+
+
+def test_every_method_error_is_reported() -> None:
+    spec = _with("calibration.methods.0.alpha", 2.0)
+    spec["calibration"]["methods"][0]["options"] = {"n_tilings": -1, "colour": "red"}
+    spec["calibration"]["methods"][1]["k"] = 0
+    spec["calibration"]["methods"][1]["options"] = {"index": "annoy"}
+    with pytest.raises(SpecError) as info:
+        parse_spec(spec)
+    assert sorted(p for p, _ in info.value.errors) == [
+        "calibration.methods.0.alpha",
+        "calibration.methods.0.options.colour",
+        "calibration.methods.0.options.n_tilings",
+        "calibration.methods.1.k",
+        "calibration.methods.1.options.index",
+    ]
+
+
+def test_adaptive_options_and_tile_coding() -> None:
+    ok = parse_spec(_with("calibration.methods.0.options", {"n_tilings": 3}))
+    assert ok.calibration.methods[0].calibrator_params()["n_tilings"] == 3
+    adaptive = {"name": "cc-disc", "adaptive": True, "options": {"eta": 0.05}}
+    assert validate_method(adaptive)[1] == []
+    model, errors = validate_method({**adaptive, "discretiser": "tile"})
+    assert model is None and [p for p, _ in errors] == ["discretiser"]
+    assert "'grid' or 'tree'" in errors[0][1]
+
+
+def test_validate_method_paths_are_relative() -> None:
+    model, errors = validate_method({"name": "cc-nn", "k": 10, "options": {"index": "brute"}})
+    assert errors == [] and model is not None and model.calibrator_params()["index"] == "brute"
+    assert validate_method({"name": "cc-foo"}) == (
+        None,
+        [("name", "unknown method name 'cc-foo'; allowed: 'cc-disc', 'cc-nn'")],
+    )
+    _, errors = validate_method({"name": "cc-disc", "min_calib": 600, "bins": "x"})
+    assert [p for p, _ in errors] == ["bins"]  # a type error first: the library runs after
+    _, errors = validate_method({"name": "cc-disc", "min_calib": 600, "alpha": 0})
+    assert [p for p, _ in errors] == ["alpha", ""]
+    assert "must not exceed max_calib (500)" in errors[1][1]
+
+
+def test_canonical_json_is_still_importable_from_the_spec() -> None:
+    from service.keys import canonical_json as keys_json
+    from service.spec import canonical_json
+
+    assert canonical_json is keys_json

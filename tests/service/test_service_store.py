@@ -10,12 +10,12 @@ from pathlib import Path
 import pytest
 from sqlalchemy import inspect, select, text
 
-from service.models import Agent, Job
 from service.jobs import PlannedJob, job_key
+from service.models import Agent, Job
 from service.query import ReadOnlyError, run_query
 from service.store import BLOCKED, DONE, PENDING, RUNNING, Store, current_revision, make_engine
 
-HEAD = "0003"
+HEAD = "0004"
 TABLES = {"experiments", "jobs", "job_dependencies", "experiment_jobs", "agents", "calibrators",
           "evaluations", "ratios", "reports", "tracking_runs", "alembic_version"}  # fmt: skip
 
@@ -190,7 +190,6 @@ def test_migrations_match_the_models(db_url: str) -> None:
     from alembic.autogenerate import compare_metadata
     from alembic.runtime.migration import MigrationContext
 
-    import service.sweep_models  # noqa: F401 — registers its tables on Base.metadata
     from service.models import Base
 
     store = Store(db_url)

@@ -26,15 +26,16 @@ from service.models import Agent
 from service.queries import ratios_frame
 from service.spec import SpecError
 from service.store import Store
-from service.sweep import (
+from service.sweeps import (
+    Sweep,
+    SweepTrial,
+    build_sweep_report,
     expand_search,
-    main_sweep,
     parse_sweep,
     run_sweep,
     trial_configs,
     trial_statistics,
 )
-from service.sweep_models import Sweep, SweepTrial
 from service.workspace import Workspace
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -87,6 +88,15 @@ def _rows(ws: Workspace, name: str) -> dict[str, SweepTrial]:
             return {r.config_hash: r for r in rows}
     finally:
         store.close()
+
+
+def _ccalib_sweep(path: Path, ws: Workspace) -> Any:
+    """``ccalib sweep PATH --workspace ROOT``: the CLI's result (exit_code, stdout, stderr)."""
+    from typer.testing import CliRunner
+
+    from service.cli import app
+
+    return CliRunner().invoke(app, ["sweep", str(path), "--workspace", str(ws.root)])
 
 
 def _sweep_runs(ws: Workspace, name: str) -> tuple[list[Any], list[Any]]:
@@ -205,9 +215,7 @@ def test_trial_statistics_match_brute_force() -> None:
 # ---- sweeps on the tiny experiment (real Ray Tune) ----
 
 
-def test_invalid_sweeps_exit_2_and_write_nothing(
-    tiny: Workspace, tmp_path: Path, capsys: pytest.CaptureFixture[str]
-) -> None:
+def test_invalid_sweeps_exit_2_and_write_nothing(tiny: Workspace, tmp_path: Path) -> None:
     cases = {
         "unknown-param": {**ALPHA_SWEEP, "search": {"eta": {"grid": [0.1]}}},
         "bad-alpha": {**ALPHA_SWEEP, "search": {"alpha": {"grid": [0.1, 1.5]}}},
@@ -229,8 +237,9 @@ def test_invalid_sweeps_exit_2_and_write_nothing(
         assert fields[name] in [p for p, _ in info.value.errors], info.value.errors
         path = tmp_path / f"{name}.yaml"
         path.write_text(yaml.safe_dump(data))
-        assert main_sweep(str(path), tiny.root) == 2
-        assert fields[name] in capsys.readouterr().err
+        cli = _ccalib_sweep(path, tiny)
+        assert cli.exit_code == 2, cli.output
+        assert fields[name] in cli.stderr
         assert not (tiny.root / "tune" / data["name"]).exists()
         assert _sweep_runs(tiny, data["name"]) == ([], [])
     store = Store(tiny.db_url)
@@ -312,15 +321,14 @@ def test_alpha_sweep_records_trials_reruns_nothing_and_restores(tiny: Workspace)
     assert len(_sweep_runs(tiny, "tiny-alpha")[1]) == 3
 
 
-def test_failing_trial_is_recorded_while_others_complete(
-    tiny: Workspace, tmp_path: Path, capsys: pytest.CaptureFixture[str]
-) -> None:
+def test_failing_trial_is_recorded_while_others_complete(tiny: Workspace, tmp_path: Path) -> None:
     from workers.tasks import run_evaluate
 
     path = tmp_path / "tiny-k.yaml"
     path.write_text(yaml.safe_dump(FAILING_SWEEP))
-    assert main_sweep(str(path), tiny.root) == 1
-    printed = capsys.readouterr().out
+    cli = _ccalib_sweep(path, tiny)
+    assert cli.exit_code == 1, cli.output
+    printed = cli.stdout
     assert "failed" in printed and "done" in printed
 
     rows = {r.config["k"]: r for r in _rows(tiny, "tiny-k").values()}
@@ -356,16 +364,13 @@ def test_failing_trial_is_recorded_while_others_complete(
     assert status == {rows[600].config_hash: "FAILED", ok.config_hash: "FINISHED"}
 
 
-def test_sweep_report_has_each_trials_headline_with_a_ci(
-    tiny: Workspace, tmp_path: Path, capsys: pytest.CaptureFixture[str]
-) -> None:
-    from service.sweep_report import build_sweep_report
-
+def test_sweep_report_has_each_trials_headline_with_a_ci(tiny: Workspace, tmp_path: Path) -> None:
     path = tmp_path / "tiny-alpha.yaml"
     path.write_text(yaml.safe_dump(ALPHA_SWEEP))
-    assert main_sweep(str(path), tiny.root) == 0  # trials done already or run now
+    cli = _ccalib_sweep(path, tiny)  # trials done already or run now
+    assert cli.exit_code == 0, cli.output
     folder = tiny.reports / "sweeps" / "tiny-alpha"
-    assert f"report: {folder / 'report.md'}" in capsys.readouterr().out
+    assert f"report: {folder / 'report.md'}" in cli.stdout
     assert {"report.md", "ratios.csv", "summary.csv", "ablation.png", "ablation.svg"} <= {
         p.name for p in folder.iterdir()
     }
@@ -386,6 +391,66 @@ def test_sweep_report_has_each_trials_headline_with_a_ci(
     assert "| alpha | IQM ratio | 95 % CI | seeds |" in text and "ablation.png" in text
     with pytest.raises(KeyError, match="no sweep named"):
         build_sweep_report(Store(tiny.db_url), "no-such-sweep")
+
+
+def _set_positions(ws: Workspace, name: str, positions: dict[float, int | None]) -> None:
+    """Overwrite the stored positions of sweep ``name``'s trials, by their alpha."""
+    store = Store(ws.db_url)
+    try:
+        with store.session() as s:
+            sweep_id = s.scalar(select(Sweep.id).where(Sweep.name == name))
+            for r in s.scalars(select(SweepTrial).where(SweepTrial.sweep_id == sweep_id)):
+                r.position = positions[r.config["alpha"]]
+    finally:
+        store.close()
+
+
+def test_trial_positions_are_stored_and_order_the_report(tiny: Workspace) -> None:
+    """Each trial row stores its index in the expanded search; the report lists variants by
+    those positions (rows without one after the others, by id), and a run puts the positions
+    of the spec back."""
+    run_sweep(ALPHA_SWEEP, tiny)  # done already (no Ray then) or run now
+    order = [c["alpha"] for c in expand_search(parse_sweep(ALPHA_SWEEP))]
+    assert order == [0.05, DISC["alpha"], 0.3]
+    rows = _rows(tiny, "tiny-alpha")
+    assert sorted((r.position, r.config["alpha"]) for r in rows.values()) == list(enumerate(order))
+
+    def report_order() -> list[float]:
+        store = Store(tiny.db_url)
+        try:
+            return list(build_sweep_report(store, "tiny-alpha", reps=200).overall()["alpha"])
+        finally:
+            store.close()
+
+    assert report_order() == order
+    _set_positions(tiny, "tiny-alpha", {0.05: 2, DISC["alpha"]: 1, 0.3: 0})
+    assert report_order() == [0.3, DISC["alpha"], 0.05]  # the stored order, not the spec's
+    _set_positions(tiny, "tiny-alpha", {0.05: 1, DISC["alpha"]: None, 0.3: 0})
+    assert report_order() == [0.3, 0.05, DISC["alpha"]]  # no position: after the others
+    _set_positions(tiny, "tiny-alpha", dict.fromkeys(order))  # e.g. rows older than positions
+    by_id = sorted(rows.values(), key=lambda r: r.id)
+    assert report_order() == [r.config["alpha"] for r in by_id]
+
+    again = run_sweep(ALPHA_SWEEP, tiny)  # nothing runs, the positions come back
+    assert again.executed == 0 and again.skipped == 3
+    assert {r.config["alpha"]: r.position for r in _rows(tiny, "tiny-alpha").values()} == {
+        a: i for i, a in enumerate(order)
+    }
+    assert report_order() == order
+
+
+def test_an_unloadable_tune_run_is_not_restored(tmp_path: Path) -> None:
+    """A Tune run saved by older code, whose pickled callback names a module that is gone
+    (``service.sweep`` before the package), is not restored: the sweep starts a fresh run."""
+    from ray import tune
+
+    from service.sweeps.run import restore_tune_run
+
+    path = tmp_path / "tiny-alpha"
+    path.mkdir()
+    (path / "tuner.pkl").write_bytes(b"cservice.sweep\nTrialRecorder\n.")  # pickle: a global
+    assert tune.Tuner.can_restore(str(path))
+    assert restore_tune_run(path, lambda config: None) is None
 
 
 def test_example_sweep_specs_parse() -> None:

@@ -4,7 +4,9 @@
 A trial's ratios are stored as an (n_seeds, n_shifts) matrix (``sweep_trials.ratios``); the
 statistics are the experiment report's (:func:`ccalib.stats.summarise`: per-shift IQM over seeds,
 their mean as the headline, seeds resampled jointly across shift values), so a sweep variant and
-the same method in an experiment report are directly comparable.
+the same method in an experiment report are directly comparable. Variants come in the order of
+the trials' stored positions (the spec's expanded search order); rows recorded before positions
+were stored come after the others, oldest first.
 """
 
 from __future__ import annotations
@@ -16,10 +18,10 @@ import numpy as np
 import pandas as pd
 from sqlalchemy import select
 
+from service.models import Sweep, SweepTrial
 from service.report import fmt_ratio
 from service.store import DONE, Store
-from service.sweep import SweepSpec, config_label, expand_search
-from service.sweep_models import Sweep, SweepTrial
+from service.sweeps.spec import config_label
 
 
 @dataclass
@@ -28,13 +30,13 @@ class SweepReport:
     experiment: str
     method: str
     metric: str
-    variants: list[str]  # trial labels, in the spec's order
+    variants: list[str]  # trial labels, by position (the spec's order)
     configs: pd.DataFrame  # one row per variant: variant + the searched parameters
     ratios: pd.DataFrame  # long: variant, seed, shift_value, ratio (NaN where ill-defined)
     summary: pd.DataFrame  # ccalib.stats.summarise(by=("variant",))
 
     def overall(self) -> pd.DataFrame:
-        """One row per variant (spec order): its searched values, headline IQM, CI, seeds."""
+        """One row per variant (in order): its searched values, headline IQM, CI, seeds."""
         rows = self.summary[self.summary["scope"] == "overall"].set_index("variant")
         out = self.configs.set_index("variant").join(rows[["iqm", "ci_lo", "ci_hi", "n_seeds"]])
         return out.loc[self.variants].reset_index()
@@ -55,7 +57,7 @@ def build_sweep_report(
             s.scalars(
                 select(SweepTrial)
                 .where(SweepTrial.sweep_id == sweep.id, SweepTrial.status == DONE)
-                .order_by(SweepTrial.id)
+                .order_by(SweepTrial.position.is_(None), SweepTrial.position, SweepTrial.id)
             )
         )
         ratio_rows, config_rows, variants = [], [], []
@@ -76,10 +78,6 @@ def build_sweep_report(
                             "ratio": matrix[i, j],
                         }  # fmt: skip
                     )
-    order = {
-        config_label(c): i for i, c in enumerate(expand_search(SweepSpec.model_validate(spec)))
-    }
-    variants.sort(key=lambda v: order.get(v, len(order)))
     ratios = pd.DataFrame(ratio_rows, columns=["variant", "seed", "shift_value", "ratio"])
     summary = (
         summarise(ratios, reps=reps, level=level, seed=seed, by=("variant",))

@@ -1,0 +1,44 @@
+"""The named choices of calibrator parameters, as ``Literal`` types and tuples.
+
+The constructors annotate their parameters with these types, so the registry
+(:mod:`ccalib.calibration.registry`) and every model derived from it (the service's spec) see
+the allowed values; the tuples, derived with :func:`typing.get_args`, are what the checks in
+:mod:`ccalib.calibration.checks` test against. Add a value here and everything follows.
+"""
+
+from __future__ import annotations
+
+from typing import Literal, get_args
+
+ScoreKind = Literal["signed", "unsigned"]
+"""Nonconformity score: Q - y (one-sided) or |Q - y| (thesis §4.5.1, §5.3.2)."""
+TargetKind = Literal["td", "mc"]
+"""Score target: TD target or Monte-Carlo return (thesis §4.5.1, §5.3.3)."""
+QuantileMode = Literal["exact", "reference"]
+"""Conformal quantile convention (docs/semantics.md#conformal-quantile, :mod:`ccalib.calibration.conformal`)."""
+DiscretiserKind = Literal["grid", "tile", "tree"]
+"""CC-DISC state-space discretiser (thesis §2.3, §4.6.1, §5.3.1)."""
+TileAggregate = Literal["max", "mean"]
+"""How tile coding combines its per-tiling offsets."""
+TreeCriterion = Literal["median", "variance"]
+"""Split rule of the tree partition."""
+ExactIndex = Literal["brute", "kdtree", "ckdtree", "faiss"]
+"""Exact nearest-neighbour indexes of CC-NN (thesis §2.3.1, §4.7.2)."""
+ApproxIndex = Literal["hnsw"]
+"""Approximate nearest-neighbour indexes of CC-NN."""
+IndexChoice = Literal["auto", ExactIndex, ApproxIndex]
+"""What CC-NN's ``index`` accepts: "auto" (the measured default) or an index name."""
+SparseActions = Literal["raise", "fallback"]
+"""CC-NN's policy for an action with fewer than k + 1 calibration points."""
+
+SCORE_KINDS: tuple[ScoreKind, ...] = get_args(ScoreKind)
+TARGET_KINDS: tuple[TargetKind, ...] = get_args(TargetKind)
+QUANTILE_MODES: tuple[QuantileMode, ...] = get_args(QuantileMode)
+DISCRETISER_KINDS: tuple[DiscretiserKind, ...] = get_args(DiscretiserKind)
+TILE_AGGREGATES: tuple[TileAggregate, ...] = get_args(TileAggregate)
+TREE_CRITERIA: tuple[TreeCriterion, ...] = get_args(TreeCriterion)
+EXACT_INDEXES: tuple[ExactIndex, ...] = get_args(ExactIndex)
+APPROX_INDEXES: tuple[ApproxIndex, ...] = get_args(ApproxIndex)
+INDEXES: tuple[str, ...] = (*EXACT_INDEXES, *APPROX_INDEXES)
+INDEX_CHOICES: tuple[IndexChoice, ...] = get_args(IndexChoice)
+SPARSE_ACTIONS: tuple[SparseActions, ...] = get_args(SparseActions)

@@ -1,0 +1,138 @@
+"""The report's numbers: frames from the read layer (service.queries) and the statistics of
+ccalib.stats over them. Nothing here writes files, draws or logs.
+
+The headline per method is the mean over the shift grid of the per-shift IQM ratio, and its CI
+bootstraps that whole statistic, resampling seeds jointly across shift values (docs/semantics.md#headline-number-and-its-confidence-interval).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from service.queries import agents_frame, coverage_arrays, evaluations_frame, ratios_frame
+from service.spec import ExperimentSpec
+from service.store import Store
+
+SUMMARY_COLUMNS = ["env", "algo", "method", "scope", "shift_value", "iqm", "ci_lo", "ci_hi",
+                   "n_seeds"]  # fmt: skip
+IMPROVEMENT_COLUMNS = ["algo", "method", "p", "p_lo", "p_hi"]
+COMPARISON_COLUMNS = ["experiment", "env", "physics", "algo", "method", "iqm", "ci_lo", "ci_hi",
+                      "n_seeds"]  # fmt: skip
+
+
+@dataclass
+class ExperimentReport:
+    """Everything a report shows, computed from the store (see :func:`build_report`)."""
+
+    name: str
+    spec: ExperimentSpec
+    ratios: pd.DataFrame  # one row per (algo, method, seed, shift value)
+    summary: pd.DataFrame  # ccalib.stats.summarise output
+    agents: pd.DataFrame  # one row per trained agent: seed, algo, nominal_return, kept
+    evaluations: pd.DataFrame  # mean return per (agent, policy, shift value)
+    improvement: pd.DataFrame  # probability of improvement per (algo, method), overall
+    coverage: dict[tuple[str, str], dict[str, np.ndarray]]  # (algo, method) -> per-cell arrays
+    folder: Path | None = None  # set once the report is written
+    experiment_id: int | None = None  # the experiment's row in the results database
+
+    @property
+    def has_ratios(self) -> bool:
+        """Whether any improvement ratio is stored yet (an experiment whose evaluations have
+        not run has none: its report says so instead of showing empty tables)."""
+        return len(self.ratios) > 0
+
+    def kept_agents(self) -> pd.DataFrame:
+        """The agents that pass the seed filter (an empty frame when none trained yet)."""
+        if not len(self.agents):
+            return self.agents
+        return self.agents[self.agents["kept"].astype(bool)]
+
+    def headline(self) -> dict[str, dict[str, Any]]:
+        """Per "algo/method": the headline IQM ratio, its CI, seeds, P(improvement) and CI."""
+        overall = self.summary[self.summary["scope"] == "overall"]
+        poi = {(r.algo, r.method): r for r in self.improvement.itertuples()}
+        out: dict[str, dict[str, Any]] = {}
+        for r in overall.itertuples():
+            row = {"iqm": r.iqm, "ci_lo": r.ci_lo, "ci_hi": r.ci_hi, "n_seeds": int(r.n_seeds)}
+            if (r.algo, r.method) in poi:
+                p = poi[(r.algo, r.method)]
+                row |= {"p_improvement": p.p, "p_lo": p.p_lo, "p_hi": p.p_hi}
+            out[f"{r.algo}/{r.method}"] = row
+        return out
+
+
+def improvement_frame(ratios: pd.DataFrame, reps: int, level: float, seed: int) -> pd.DataFrame:
+    """Probability that calibration improves the mean return (paired over seeds), overall."""
+    from ccalib.stats import probability_of_improvement
+
+    rows = []
+    usable = ratios[~ratios["below_r_min"].astype(bool)] if len(ratios) else ratios
+    for (algo, method), g in usable.groupby(["algo", "method"], sort=True):
+        mu_c = g.pivot(index="seed", columns="shift_value", values="mu_calibrated").dropna()
+        mu_u = g.pivot(index="seed", columns="shift_value", values="mu_uncalibrated").loc[
+            mu_c.index
+        ]
+        if mu_c.empty:
+            continue
+        poi = probability_of_improvement(
+            mu_c.to_numpy(), mu_u.to_numpy(), reps=reps, level=level, seed=seed
+        )
+        rows.append({"algo": algo, "method": method, "p": float(poi.overall),
+                     "p_lo": float(poi.overall_lo), "p_hi": float(poi.overall_hi)})  # fmt: skip
+    return pd.DataFrame(rows, columns=IMPROVEMENT_COLUMNS)
+
+
+def summary_frame(ratios: pd.DataFrame, spec: ExperimentSpec) -> pd.DataFrame:
+    """IQM and bootstrap CI per shift value and overall (empty, with its columns, when no
+    ratio is defined yet)."""
+    from ccalib.stats import summarise
+
+    usable = ratios.dropna(subset=["ratio"])
+    if usable.empty:
+        return pd.DataFrame(columns=SUMMARY_COLUMNS)
+    return summarise(usable, reps=spec.report.reps, level=spec.report.level, seed=spec.report.seed)
+
+
+def build_report(store: Store, name: str, artefacts: Any = None) -> ExperimentReport:
+    """Compute the report of experiment ``name`` from the store (no files written).
+
+    Coverage arrays are read from ``artefacts`` (an :class:`~service.artefacts.ArtefactStore`)
+    when given. Raises :class:`KeyError` for an unknown experiment.
+    """
+    exp = store.experiment(name)
+    if exp is None:
+        raise KeyError(f"no experiment named {name!r} in {store.url}")
+    spec = ExperimentSpec.model_validate(exp.spec)
+    ratios = ratios_frame(store, exp.id)
+    return ExperimentReport(
+        name=name,
+        spec=spec,
+        ratios=ratios,
+        summary=summary_frame(ratios, spec),
+        agents=agents_frame(store, exp.id, spec.threshold()),
+        evaluations=evaluations_frame(store, exp.id),
+        improvement=improvement_frame(
+            ratios, spec.report.reps, spec.report.level, spec.report.seed
+        ),
+        coverage=coverage_arrays(store, exp.id, artefacts) if artefacts is not None else {},
+        experiment_id=exp.id,
+    )
+
+
+def comparison_frame(reports: list[ExperimentReport]) -> pd.DataFrame:
+    """One row per (experiment, algo, method): the headline and its CI, side by side."""
+    rows = []
+    for rep in reports:
+        for key, h in rep.headline().items():
+            algo, method = key.split("/", 1)
+            rows.append({"experiment": rep.name, "env": rep.spec.env, "physics": rep.spec.physics,
+                         "algo": algo, "method": method, **h})  # fmt: skip
+    df = pd.DataFrame(rows)
+    if not len(df):
+        return pd.DataFrame(columns=COMPARISON_COLUMNS)
+    return df[COMPARISON_COLUMNS + [c for c in df.columns if c not in COMPARISON_COLUMNS]]

@@ -1,0 +1,168 @@
+"""The report as Markdown: headline, per-shift tables, raw mean returns, diagnostics, coverage,
+and the side-by-side comparison of several experiments. Pure text from an ExperimentReport."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from service.report.data import ExperimentReport
+
+NO_RATIOS = (
+    "**No improvement ratios yet**: no calibrated evaluation of this experiment has its "
+    "uncalibrated counterpart done (run or resume the experiment first)."
+)
+
+
+def fmt_ratio(x: float | None) -> str:
+    """A ratio or CI bound for Markdown tables: 3 decimals, an em dash when undefined."""
+    return "—" if x is None or not np.isfinite(x) else f"{x:.3f}"
+
+
+def markdown(rep: ExperimentReport, figures: list[str]) -> str:
+    """The whole ``report.md`` of ``rep``; ``figures`` are image file names in its folder."""
+    lines = _preamble(rep)
+    if rep.has_ratios:
+        lines += _headline(rep) + _per_shift(rep)
+    else:
+        lines += ["", NO_RATIOS, ""]
+    lines += returns_table(rep) + _diagnostics(rep) + _coverage(rep)
+    for fig in figures:
+        lines += [f"![{Path(fig).stem}]({fig})", ""]
+    return "\n".join(lines) + "\n"
+
+
+def _preamble(rep: ExperimentReport) -> list[str]:
+    spec = rep.spec
+    kept = rep.kept_agents()
+    lines = [
+        f"# {rep.name}",
+        "",
+        f"- env: `{spec.env}` (physics: {spec.physics}); shift `{spec.shift_param()}` over "
+        f"{len(spec.shift_values())} values; {spec.evaluation.episodes} paired episodes each",
+        f"- agents: {', '.join(spec.agents.algos)}; seeds kept {len(kept)} of {len(rep.agents)} "
+        f"(threshold {spec.threshold():g} on the nominal mean return): "
+        f"{', '.join(str(s) for s in kept['seed'])}",
+        f"- ratio = (mu_cal - r_min) / (mu_uncal - r_min), r_min = {spec.r_min():g}; IQM over "
+        f"seeds, {int(spec.report.level * 100)} % percentile bootstrap CI ({spec.report.reps} "
+        "resamples of seeds, jointly across shift values)",
+    ]
+    flagged = int(rep.ratios["below_r_min"].sum()) if len(rep.ratios) else 0
+    if flagged:
+        lines.append(
+            f"- **{flagged} ratio rows flagged** (a mean return at or below r_min, where the "
+            "ratio is undefined or meaningless): not used"
+        )
+    return lines
+
+
+def _headline(rep: ExperimentReport) -> list[str]:
+    lines = [
+        "",
+        "## Headline (mean over the shift grid of the per-shift IQM)",
+        "",
+        "| algo | method | IQM ratio | 95 % CI | seeds | P(improvement) |",
+        "|---|---|---|---|---|---|",
+    ]
+    for key, h in rep.headline().items():
+        algo, method = key.split("/", 1)
+        poi = "—"
+        if "p_improvement" in h:
+            poi = f"{h['p_improvement']:.2f} ({h['p_lo']:.2f} – {h['p_hi']:.2f})"
+        lines.append(
+            f"| {algo} | {method} | {fmt_ratio(h['iqm'])} | {fmt_ratio(h['ci_lo'])} – {fmt_ratio(h['ci_hi'])} "
+            f"| {h['n_seeds']} | {poi} |"
+        )
+    return [
+        *lines,
+        "",
+        "P(improvement): the share of seeds whose mean return calibration improves, averaged "
+        "over the shift grid (ties count half), with its bootstrap CI.",
+    ]
+
+
+def _per_shift(rep: ExperimentReport) -> list[str]:
+    lines = ["", "## Per shift value", ""]
+    per = rep.summary[rep.summary["scope"] == "shift"]
+    for (algo, method), g in per.groupby(["algo", "method"], sort=True):
+        lines += [
+            f"### {algo} / {method}",
+            "",
+            f"| {rep.spec.shift_param()} | IQM ratio | CI | seeds |",
+            "|---|---|---|---|",
+        ]
+        for r in g.itertuples():
+            lines.append(
+                f"| {r.shift_value:g} | {fmt_ratio(r.iqm)} | {fmt_ratio(r.ci_lo)} – {fmt_ratio(r.ci_hi)} | {r.n_seeds} |"
+            )
+        lines.append("")
+    return lines
+
+
+def returns_table(rep: ExperimentReport) -> list[str]:
+    """Markdown lines: the mean return per shift value and policy, averaged over kept seeds
+    (the raw numbers behind the ratios, readable where a ratio is ill-defined)."""
+    if not len(rep.evaluations):
+        return []
+    means = rep.evaluations.pivot_table(
+        index="shift_value", columns=["algo", "method"], values="mean_return", aggfunc="mean"
+    )
+    cols = list(means.columns)
+    lines = [
+        "## Mean return per shift value (mean over the kept seeds)",
+        "",
+        f"| {rep.spec.shift_param()} | " + " | ".join(f"{a} / {m}" for a, m in cols) + " |",
+        "|" + "---|" * (len(cols) + 1),
+    ]
+    for value, row in means.iterrows():
+        lines.append(f"| {value:g} | " + " | ".join(f"{row[c]:.1f}" for c in cols) + " |")
+    return [*lines, ""]
+
+
+def _diagnostics(rep: ExperimentReport) -> list[str]:
+    if not len(rep.evaluations):
+        return []
+    diag = (
+        rep.evaluations[rep.evaluations["method"] != "uncalibrated"]
+        .groupby(["algo", "method"])[["action_change", "fallback"]]
+        .mean()
+    )
+    if not len(diag):
+        return []
+    lines = [
+        "## Diagnostics (mean over seeds and shift values)",
+        "",
+        "| algo | method | actions changed | fallback look-ups |",
+        "|---|---|---|---|",
+    ]
+    for (algo, method), r in diag.iterrows():
+        lines.append(f"| {algo} | {method} | {r.action_change:.3f} | {r.fallback:.3f} |")
+    return [*lines, ""]
+
+
+def _coverage(rep: ExperimentReport) -> list[str]:
+    if not rep.coverage:
+        return []
+    lines = ["## Coverage on fresh nominal transitions (thesis §5.2.6)", "",
+             "| algo | method | alpha | mean coverage | target 1 - alpha | cells |",
+             "|---|---|---|---|---|---|"]  # fmt: skip
+    for (algo, method), c in sorted(rep.coverage.items()):
+        alpha = float(np.nanmean(c["alpha"]))
+        w = c["cell_visits"].astype(float)
+        mean = float(np.sum(w * c["cell_coverage"]) / np.sum(w))
+        lines.append(f"| {algo} | {method} | {alpha:g} | {mean:.3f} | {1 - alpha:.3f} | "
+                     f"{c['cell_visits'].size} |")  # fmt: skip
+    return [*lines, ""]
+
+
+def comparison_markdown(names: list[str], df: pd.DataFrame) -> str:
+    """``comparison.md``: the experiments' headlines (:func:`comparison_frame`) in one table."""
+    lines = [f"# {' vs '.join(names)}", "",
+             "| experiment | env | physics | algo | method | IQM ratio | 95 % CI | seeds |",
+             "|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    for r in df.itertuples():
+        lines.append(f"| {r.experiment} | {r.env} | {r.physics} | {r.algo} | {r.method} | "
+                     f"{fmt_ratio(r.iqm)} | {fmt_ratio(r.ci_lo)} – {fmt_ratio(r.ci_hi)} | {r.n_seeds} |")  # fmt: skip
+    return "\n".join(lines) + "\n"

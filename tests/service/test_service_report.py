@@ -1,0 +1,73 @@
+"""The report of an experiment whose jobs have not run: it says so instead of crashing, in
+report.md, in the CLI's output and in the ``reports`` row (no Ray or training needed)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from sqlalchemy import select
+from tiny_spec import TINY_SPEC
+
+from service.models import Report
+from service.planner import plan
+from service.report import build_report, fmt_ratio, markdown, write_report
+from service.report.markdown import NO_RATIOS
+from service.spec import parse_spec
+from service.workspace import Workspace
+
+
+def _planned_workspace(root: Path) -> Workspace:
+    """A workspace with the tiny experiment registered and its jobs enqueued, none run."""
+    spec = parse_spec(TINY_SPEC)
+    ws = Workspace.resolve(root)
+    store = ws.store()
+    exp_id = store.register_experiment(spec.name, spec.model_dump(mode="json"), spec.spec_hash())
+    store.add_jobs(exp_id, plan(spec))
+    return ws
+
+
+def test_a_report_before_any_job_ran_says_there_are_no_ratios(tmp_path: Path) -> None:
+    with _planned_workspace(tmp_path / "ws") as ws:
+        store = ws.store()
+        rep = build_report(store, "tiny", ws.artefacts())
+        assert not rep.has_ratios and rep.headline() == {} and rep.kept_agents().empty
+        assert rep.experiment_id == store.experiment("tiny").id
+        assert NO_RATIOS in markdown(rep, [])
+        folder = write_report(store, rep, ws.reports)
+        assert rep.folder == folder
+        names = {p.name for p in folder.iterdir()}
+        assert names == {"report.md", "ratios.csv", "summary.csv", "agents.csv", "evaluations.csv"}
+        text = (folder / "report.md").read_text()
+        assert "seeds kept 0 of 0" in text and "No improvement ratios yet" in text
+        assert "## Headline" not in text
+        with store.session() as s:
+            rows = list(s.scalars(select(Report)))
+        assert [(r.summary, r.path) for r in rows] == [({}, str(folder))]
+
+
+def test_ccalib_report_of_an_experiment_not_run_yet_exits_0_and_says_so(tmp_path: Path) -> None:
+    from mlflow.tracking import MlflowClient
+    from typer.testing import CliRunner
+
+    from service.cli import app
+
+    with _planned_workspace(tmp_path / "ws") as ws:
+        pass
+    result = CliRunner().invoke(app, ["report", "tiny", "-w", str(ws.root)])
+    assert result.exit_code == 0, result.output
+    assert "tiny: no improvement ratios yet" in result.output
+    assert "seeds kept: 0 of 0" in result.output
+    assert (ws.reports / "tiny" / "report.md").exists()
+    # the CLI logged the report run to MLflow itself (write_report no longer does)
+    client = MlflowClient(ws.mlflow_uri)
+    exp = client.get_experiment_by_name("tiny")
+    runs = client.search_runs([exp.experiment_id], "tags.`ccalib.kind` = 'report'")
+    assert len(runs) == 1
+    assert "report/report.md" in {
+        a.path for a in client.list_artifacts(runs[0].info.run_id, "report")
+    }
+
+
+def test_fmt_ratio_is_importable_from_the_package() -> None:
+    assert fmt_ratio(1.23456) == "1.235" and fmt_ratio(float("nan")) == "—"
+    assert fmt_ratio(None) == "—"
