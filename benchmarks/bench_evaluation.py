@@ -24,12 +24,12 @@ import numpy as np
 import torch
 from stable_baselines3 import DQN
 
-from ccalib.envs import SHIFTS, make_env, thesis_grid
+from ccalib.envs import ENV_IDS, SHIFTS, make_env, thesis_grid
 from ccalib.evaluation import evaluate_q_policies, paired_seeds
 
 RESULTS = Path(__file__).parent / "results" / "evaluation.md"
 CACHE = Path(__file__).parent / ".cache"
-ENVS = ["CartPole-v1", "MountainCar-v0", "Acrobot-v1", "LunarLander-v3"]
+ENVS = list(ENV_IDS)  # the four thesis envs, in the envs module's order
 
 
 def cartpole_agent(steps: int) -> DQN:

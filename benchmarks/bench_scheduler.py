@@ -52,10 +52,9 @@ def run_service(cfg: dict[str, Any], cpus: int, track: bool) -> dict[str, float]
     from service.spec import parse_spec
     from service.workspace import Workspace
 
-    with tempfile.TemporaryDirectory() as d:
-        ws = Workspace.resolve(Path(d) / "ws")
+    with tempfile.TemporaryDirectory() as d, Workspace.resolve(Path(d) / "ws") as ws:
         store = ws.store()
-        tracker = ws.tracker(store) if track else None
+        tracker = ws.tracker() if track else None
         init_ray(None, num_cpus=cpus)
         start = time.monotonic()
         summary = Driver(store, ws.artefacts(), tracker).run(parse_spec(cfg))

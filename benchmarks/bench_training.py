@@ -30,9 +30,10 @@ import torch
 from stable_baselines3.common.callbacks import BaseCallback
 
 from ccalib.agents import ALGOS, resolve_hparams, train
+from ccalib.envs import ENV_IDS
 
 RESULTS = Path(__file__).parent / "results" / "training.md"
-ENVS = ["CartPole-v1", "MountainCar-v0", "Acrobot-v1", "LunarLander-v3"]
+ENVS = list(ENV_IDS)  # the four thesis envs, in the envs module's order
 SEEDS, CORES = 25, 2
 
 

@@ -150,6 +150,13 @@ def kept_agents(store: Store, experiment_id: int, threshold: float, algo: str) -
     return frame[(frame["algo"] == algo) & frame["kept"]].sort_values("seed")
 
 
+def agent_hyperparameters(store: Store, agent_keys: list[str]) -> dict[str, dict[str, Any]]:
+    """``{agent key: its training hyperparameters}`` for the agents among ``agent_keys``."""
+    with store.session() as s:
+        rows = s.scalars(select(Agent).where(Agent.job_key.in_(list(agent_keys))))
+        return {a.job_key: a.hyperparameters for a in rows}
+
+
 def model_input(store: Store, art: ArtefactStore, agent_key: str) -> dict[str, Any]:
     """A trained agent as the workers take it: model bytes and identity."""
     with store.session() as s:

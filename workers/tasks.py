@@ -31,22 +31,6 @@ def _agent(model: dict[str, Any]) -> Any:
     )
 
 
-# ---- calibrators: built and shipped ({file name: bytes}) by the library's registry ----
-
-
-def calibrator_from_files(method: str, params: dict[str, Any], files: dict[str, bytes]) -> Any:
-    """Thin compatibility name: the calibrator saved in ``files`` (its class is recorded in
-    the files with its params; ``method`` is checked against it, ``params`` is unused)."""
-    from ccalib.calibration.registry import calibrator_from_files as from_files
-    from ccalib.calibration.registry import method_of
-
-    cal = from_files(files)
-    name, _ = method_of(cal)
-    if name != method:
-        raise ValueError(f"calibrator files hold a {name} calibrator, expected {method}")
-    return cal
-
-
 # ---- the three job kinds ----
 
 

@@ -50,29 +50,29 @@ def collect_transitions(
     if isinstance(n_envs, bool) or not isinstance(n_envs, (int, np.integer)) or n_envs < 1:
         raise ValueError(f"n_envs={n_envs!r} must be a positive int")
     n = int(n)
-    sim = make_sim(env_id, physics)
-    # every episode has at least one transition, so n episodes always suffice
-    sim.begin(episode_seeds(seed, np.arange(n)[:, None]), params, capacity=int(n_envs))
-    lengths = np.zeros(n, dtype=np.int64)
-    ended = np.zeros(n, dtype=bool)
-    chunks: list[tuple[np.ndarray, ...]] = []
-    first_open = 0  # the first episode (in start order) that has not ended
-    while True:
-        ids, obs = sim.ids, sim.obs
-        actions = _actions_from(policy_or_q_fn(obs), ids.shape[0], sim.n_actions)
-        next_obs, rewards, terminated, truncated = sim.step(actions)
-        chunks.append(
-            (ids, lengths[ids].copy(), obs, actions, rewards, next_obs, terminated, truncated)
-        )
-        lengths[ids] += 1
-        done = terminated | truncated
-        ended[ids[done]] = True
-        while first_open < n and ended[first_open]:
-            first_open += 1
-        covered = lengths[:first_open].sum() + (lengths[first_open] if first_open < n else 0)
-        if covered >= n:
-            break
-        sim.retire(done)
+    with make_sim(env_id, physics) as sim:  # closed also when the policy raises
+        # every episode has at least one transition, so n episodes always suffice
+        sim.begin(episode_seeds(seed, np.arange(n)[:, None]), params, capacity=int(n_envs))
+        lengths = np.zeros(n, dtype=np.int64)
+        ended = np.zeros(n, dtype=bool)
+        chunks: list[tuple[np.ndarray, ...]] = []
+        first_open = 0  # the first episode (in start order) that has not ended
+        while True:
+            ids, obs = sim.ids, sim.obs
+            actions = _actions_from(policy_or_q_fn(obs), ids.shape[0], sim.n_actions)
+            next_obs, rewards, terminated, truncated = sim.step(actions)
+            chunks.append(
+                (ids, lengths[ids].copy(), obs, actions, rewards, next_obs, terminated, truncated)
+            )
+            lengths[ids] += 1
+            done = terminated | truncated
+            ended[ids[done]] = True
+            while first_open < n and ended[first_open]:
+                first_open += 1
+            covered = lengths[:first_open].sum() + (lengths[first_open] if first_open < n else 0)
+            if covered >= n:
+                break
+            sim.retire(done)
     ids, step, obs, actions, rewards, next_obs, term, trunc = (
         np.concatenate(c) for c in zip(*chunks, strict=True)
     )

@@ -12,12 +12,9 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
-from sqlalchemy import select
-
 from ccalib import SEMANTICS_VERSION
 from service.keys import content_key
-from service.models import Agent
-from service.queries import kept_agents
+from service.queries import agent_hyperparameters, kept_agents
 from service.spec import CCNNSpec, ExperimentSpec, SpecError, parse_spec
 from service.store import DONE, Store
 from service.sweeps.spec import SweepSpec, TrialConfig, trial_configs, with_overrides
@@ -128,11 +125,7 @@ def resolve_sweep(sweep: SweepSpec, store: Store) -> SweepPlan:
         raise SpecError(
             [("experiment", f"experiment {sweep.experiment!r} kept no {algo} seed")], "sweep"
         )
-    with store.session() as s:
-        hparams = {
-            a.job_key: a.hyperparameters
-            for a in s.scalars(select(Agent).where(Agent.job_key.in_(list(frame["agent_key"]))))
-        }
+    hparams = agent_hyperparameters(store, list(frame["agent_key"]))
     agents = tuple(
         AgentRef(str(r.agent_key), int(r.seed), float(hparams[r.agent_key]["gamma"]))
         for r in frame.itertuples()

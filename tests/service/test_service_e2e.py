@@ -85,7 +85,7 @@ def test_tiny_experiment_end_to_end(first_run: dict[str, Any], tmp_path: Path) -
     import mlflow.pyfunc
 
     from ccalib.agents import TrainedAgent
-    from workers.tasks import calibrator_from_files
+    from ccalib.calibration.registry import calibrator_from_files
 
     cal_run = by_kind["calibrate"][0]
     local = client.download_artifacts(cal_run.info.run_id, "policy", str(tmp_path))
@@ -95,8 +95,7 @@ def test_tiny_experiment_end_to_end(first_run: dict[str, Any], tmp_path: Path) -
     agent_job = jobs[cal_job.payload["agent"]]
     art = ws.artefacts()
     agent = TrainedAgent.from_bytes(art.read(f"models/{agent_job.key}.zip"), "CartPole-v1", "dqn")
-    cal = calibrator_from_files(cal_job.payload["method"], cal_job.payload["params"],
-                                art.read_dir(f"calibrators/{cal_job.key}"))  # fmt: skip
+    cal = calibrator_from_files(art.read_dir(f"calibrators/{cal_job.key}"))
     obs = np.random.default_rng(0).normal(0, 0.5, (64, 4)).astype(np.float32)
     expected = np.argmax(agent.q_fn()(obs) - cal.offsets(obs), axis=1)
     np.testing.assert_array_equal(policy.predict(obs), expected)
