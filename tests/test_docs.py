@@ -162,7 +162,8 @@ def test_every_docs_page_is_linked_from_the_index() -> None:
 
 
 def test_code_does_not_cite_files_outside_the_repository() -> None:
-    # DESIGN.md, "DESIGN §5", "DESIGN:", facts.md, reference/facts.md
+    # the first design and the facts file lived outside the repository: "DESIGN §5",
+    # "DESIGN" + ".md", "DESIGN:", "facts" + ".md" must not be cited any more
     pattern = re.compile(r"DESIGN(\.md|\s*§|:)|facts\.md")
     hits = [
         f"{path.relative_to(ROOT)}:{n}: {line.strip()}"

@@ -13,7 +13,7 @@ from ccalib import envs
 from ccalib.agents import ALGOS, ENV_IDS, PRESETS, R_MIN, REWARD_THRESHOLDS, resolve_hparams
 from ccalib.agents.presets import validate_hparams
 
-FACTS = Path(__file__).resolve().parents[2] / "docs" / "thesis.md"
+TABLE_B1_PAGE = Path(__file__).resolve().parents[2] / "docs" / "thesis.md"
 ENV_COLUMNS = ("Acrobot-v1", "CartPole-v1", "LunarLander-v3", "MountainCar-v0")
 # Thesis Table B.1 as transcribed in docs/thesis.md, column order Acrobot, CartPole, LunarLander,
 # MountainCar. Independent of the package's table: typed in again from the reference.
@@ -31,7 +31,7 @@ TABLE_B1 = {
     "exploration_final_eps": (0.10, 0.04, 0.10, 0.07),
 }
 CQL_BETA = (1.0, 1.0, 0.1, 2.0)
-FACTS_ROWS = {
+TABLE_B1_ROWS = {
     "training steps": "total_timesteps",
     "learning_rate": "learning_rate",
     "batch_size": "batch_size",
@@ -78,9 +78,8 @@ def _first_number(cell: str) -> float:
     return float(match.group(1).replace(",", ""))
 
 
-@pytest.mark.skipif(not FACTS.exists(), reason="docs/thesis.md not available")
-def test_presets_equal_every_cell_of_facts_md_table() -> None:
-    text = FACTS.read_text()
+def test_presets_equal_every_cell_of_the_table_b1_transcription() -> None:
+    text = TABLE_B1_PAGE.read_text()
     section = text.split("## Agents", 1)[1].split("\n\n", 2)[1]
     rows = [line for line in section.splitlines() if line.startswith("|")]
     header = [c.strip() for c in rows[0].strip("|").split("|")]
@@ -88,13 +87,13 @@ def test_presets_equal_every_cell_of_facts_md_table() -> None:
     seen = set()
     for line in rows[2:]:
         cells = [c.strip() for c in line.strip("|").split("|")]
-        key = FACTS_ROWS[cells[0]]
+        key = TABLE_B1_ROWS[cells[0]]
         seen.add(key)
         for col, cell in enumerate(cells[1:]):
             algo = "cql" if key == "cql_beta" else "dqn"
             value = resolve_hparams(ENV_COLUMNS[col], algo)[key]
             assert math.isclose(value, _first_number(cell)), (key, ENV_COLUMNS[col], cell)
-    assert seen == set(FACTS_ROWS.values())
+    assert seen == set(TABLE_B1_ROWS.values())
 
 
 def test_zoo_preset_differs_from_thesis_only_where_rl_zoo3_does() -> None:
