@@ -12,10 +12,20 @@ from typing import Any
 import numpy as np
 import pandas as pd
 from sqlalchemy import select
+from sqlalchemy.orm import Session
 
 from service.artefacts import ArtefactStore
 from service.models import Agent, Calibrator, Evaluation, ExperimentJob, Job, Ratio
 from service.store import Store
+
+
+def experiment_links(session: Session, experiment_id: int) -> dict[str, ExperimentJob]:
+    """``{job key: its experiment_jobs row}`` of an experiment, read in ``session`` (so the
+    caller's other reads see the same transaction)."""
+    rows = session.scalars(
+        select(ExperimentJob).where(ExperimentJob.experiment_id == experiment_id)
+    )
+    return {link.job_key: link for link in rows}
 
 
 def ratios_frame(store: Store, experiment_id: int) -> pd.DataFrame:
@@ -65,12 +75,7 @@ def agents_frame(store: Store, experiment_id: int, threshold: float) -> pd.DataF
 
 def evaluations_frame(store: Store, experiment_id: int) -> pd.DataFrame:
     with store.session() as s:
-        links = {
-            link.job_key: link
-            for link in s.scalars(
-                select(ExperimentJob).where(ExperimentJob.experiment_id == experiment_id)
-            )
-        }
+        links = experiment_links(s, experiment_id)
         q = select(Evaluation, Agent).join(Agent, Agent.job_key == Evaluation.agent_key)
         q = q.where(Evaluation.job_key.in_([k for k, v in links.items() if not v.skipped]))
         data = []
@@ -109,12 +114,7 @@ def coverage_arrays(
     """Per-cell coverage of every kept agent's calibrators, pooled per (algo, method)."""
     out: dict[tuple[str, str], list[dict[str, np.ndarray]]] = {}
     with store.session() as s:
-        links = {
-            link.job_key: link
-            for link in s.scalars(
-                select(ExperimentJob).where(ExperimentJob.experiment_id == experiment_id)
-            )
-        }
+        links = experiment_links(s, experiment_id)
         keys = [k for k, v in links.items() if not v.skipped]
         q = select(Calibrator, Agent).join(Agent, Agent.job_key == Calibrator.agent_key)
         for cal, agent in s.execute(q.where(Calibrator.job_key.in_(keys))):

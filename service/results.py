@@ -16,7 +16,8 @@ import numpy as np
 from sqlalchemy import select
 
 from service.artefacts import ArtefactStore
-from service.models import Agent, Calibrator, Evaluation, ExperimentJob, Job, Ratio
+from service.models import Agent, Calibrator, Evaluation, Job, Ratio
+from service.queries import experiment_links
 from service.store import DONE, RUNNING, Store, upsert, utcnow
 from workers.tasks import arrays_to_npz
 
@@ -126,12 +127,7 @@ def refresh_ratios(store: Store, experiment_id: int, r_min: float) -> int:
     from ccalib.stats import improvement_ratio
 
     with store.session() as s:
-        links = {
-            link.job_key: link
-            for link in s.scalars(
-                select(ExperimentJob).where(ExperimentJob.experiment_id == experiment_id)
-            )
-        }
+        links = experiment_links(s, experiment_id)
         active = [k for k, link in links.items() if not link.skipped]
         evals = list(s.scalars(select(Evaluation).where(Evaluation.job_key.in_(active))))
         agents = {a.job_key: a for a in s.scalars(select(Agent).where(Agent.job_key.in_(active)))}

@@ -5,11 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-from gymnasium.vector import SyncVectorEnv
 
 import ccalib.evaluation
 from ccalib.calibration.base import AdaptiveCalibrator, Calibrator
-from ccalib.envs import EpisodeSim, make_env, make_sim, sim_lunarlander, thesis_grid
+from ccalib.envs import EpisodeSim, make_env, make_sim, thesis_grid
 from ccalib.evaluation import evaluate, evaluate_q_policies, greedy, paired_seeds
 
 torch.set_num_threads(1)
@@ -215,20 +214,6 @@ def test_bad_policy_and_q_fn_outputs():
         evaluate_q_policies(lambda o: o, {"u": None}, "CartPole-v1", "length", [0.5], 2, 0)
     with pytest.raises(ValueError, match="calibrators is empty"):
         evaluate_q_policies(make_q_fn(4, 2), {}, "CartPole-v1", "length", [0.5], 2, 0)
-
-
-@pytest.fixture
-def vector_envs(monkeypatch: pytest.MonkeyPatch) -> list[SyncVectorEnv]:
-    """Every SyncVectorEnv the LunarLander simulator builds during the test."""
-    made: list[SyncVectorEnv] = []
-
-    class Recording(SyncVectorEnv):
-        def __init__(self, *args, **kwargs) -> None:
-            super().__init__(*args, **kwargs)
-            made.append(self)
-
-    monkeypatch.setattr(sim_lunarlander, "SyncVectorEnv", Recording)
-    return made
 
 
 @pytest.fixture

@@ -4,25 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from gymnasium.vector import SyncVectorEnv
 
 import ccalib.envs
 import ccalib.envs.batched
-from ccalib.envs import ENV_IDS, EpisodeSim, make_sim, sim_lunarlander
-
-
-@pytest.fixture
-def vector_envs(monkeypatch: pytest.MonkeyPatch) -> list[SyncVectorEnv]:
-    """Every SyncVectorEnv the LunarLander simulator builds during the test, in order."""
-    made: list[SyncVectorEnv] = []
-
-    class Recording(SyncVectorEnv):
-        def __init__(self, *args, **kwargs) -> None:
-            super().__init__(*args, **kwargs)
-            made.append(self)
-
-    monkeypatch.setattr(sim_lunarlander, "SyncVectorEnv", Recording)
-    return made
+from ccalib.envs import ENV_IDS, EpisodeSim, make_sim
 
 
 def test_split_modules_keep_both_import_paths():
