@@ -16,16 +16,15 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
-from rich.console import Console
 from rich.table import Table
 
+from service.console import closing_lines, err, out
+from service.logs import routed_output
 from service.spec import SpecError, load_spec
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, help=__doc__)
 db_app = typer.Typer(help="Results database maintenance.", no_args_is_help=True)
 app.add_typer(db_app, name="db")
-out = Console(soft_wrap=True)
-err = Console(stderr=True, soft_wrap=True)
 
 Workspace_ = Annotated[
     Path | None,
@@ -96,29 +95,29 @@ def _execute(spec, ws, ray_address: str | None, num_cpus: int | None, progress: 
     from service.progress import ProgressDisplay
     from service.queries import job_failures
     from service.report import build_report
-    from service.scheduler import Driver, init_ray
+    from service.scheduler import Driver, init_ray, ray_target
 
-    store = ws.store()
-    # every path is absolute from here on; a Ray job's working dir (the cwd) can be cleaned up
-    # under a long-running driver, so the driver works from its workspace instead
-    os.chdir(ws.root)
-    tracker = ws.tracker()
-    init_ray(ray_address, num_cpus=num_cpus)
-    with ProgressDisplay(out, enabled=progress) as display:
-        driver = Driver(store, ws.artefacts(), tracker, on_progress=display.update)
-        summary = driver.run(spec)
-    rep = build_report(store, spec.name, ws.artefacts())
-    folder = _write_report(ws, rep, ws.reports)
-    print_report(rep)
-    for kind, key, error in job_failures(store, summary.experiment_id):
-        err.print(f"{kind} job {key[:12]}: {error}", markup=False)
-    out.print(
-        f"\nran {sum(summary.executed.values())} jobs in {summary.seconds:.0f} s "
-        f"({', '.join(f'{k}: {v}' for k, v in sorted(summary.executed.items())) or 'all reused'})"
-    )
-    out.print(f"results database: {ws.db_url}", markup=False)
-    out.print(f"MLflow store:     {ws.mlflow_uri}   (browse: ccalib ui)", markup=False)
-    out.print(f"report:           {folder / 'report.md'}", markup=False)
+    try:  # a cluster address that cannot be joined is refused before anything is written
+        ray_target(ray_address)
+    except ValueError as exc:
+        raise _fail(str(exc), 2) from None
+    with routed_output(ws.logs, (out, err)) as log:  # third-party output: to the log file only
+        store = ws.store()
+        # every path is absolute from here on; a Ray job's working dir (the cwd) can be cleaned
+        # up under a long-running driver, so the driver works from its workspace instead
+        os.chdir(ws.root)
+        tracker = ws.tracker()
+        out.print(init_ray(ray_address, num_cpus=num_cpus), markup=False, highlight=False)
+        with ProgressDisplay(out, enabled=progress) as display:
+            driver = Driver(store, ws.artefacts(), tracker, on_progress=display.update)
+            summary = driver.run(spec)
+        rep = build_report(store, spec.name, ws.artefacts())
+        folder = _write_report(ws, rep, ws.reports)
+        print_report(rep)
+        for kind, key, error in job_failures(store, summary.experiment_id):
+            err.print(f"{kind} job {key[:12]}: {error}", markup=False)
+        for line in closing_lines(summary, ws, folder / "report.md", log):
+            out.print(line, markup=False, highlight=False)
     return 0 if summary.ok else 1
 
 
@@ -397,7 +396,7 @@ def sweep(
         if db_file and not Path(db_file).exists():  # nothing to sweep over: write nothing
             why = f"no results database at {db_file}: run the experiment first"
             raise SpecError([("experiment", why)], str(sweep_path))
-        with ws:
+        with ws, routed_output(ws.logs, (out, err), discard_on=(SpecError,)) as log:
             result = run_sweep(spec, ws, ray_address)
             folder = write_sweep_report(build_sweep_report(ws.store(), spec.name), ws.reports)
     except SpecError as exc:
@@ -411,7 +410,7 @@ def sweep(
               f"{how if result.executed or result.restored else ''}, {result.skipped} already "
               f"done; {result.seconds:.0f} s", markup=False)  # fmt: skip
     out.print(f"results database: {ws.db_url} (tables sweeps, sweep_trials)", markup=False)
-    out.print(f"report: {folder / 'report.md'}", markup=False)
+    out.print(f"report: {folder / 'report.md'}\nlog:    {log}", markup=False)
     raise typer.Exit(0 if result.ok else 1)
 
 
@@ -443,6 +442,10 @@ def ui(
     if ws.embedded_mlflow:
         cmd += ["--default-artifact-root", ws.mlflow_artifacts.as_uri()]
     out.print(f"MLflow UI on http://127.0.0.1:{port} (store {ws.mlflow_uri})", markup=False)
+    from service.tracking import ui_links  # each experiment on its training-runs view
+
+    for name, url in ui_links(ws.mlflow_uri, f"http://127.0.0.1:{port}"):
+        out.print(f"  {name}: {url}", markup=False)
     server = subprocess.Popen(cmd)
     # stopping `ccalib ui` (Ctrl-C or SIGTERM) stops the server it started
     signal.signal(signal.SIGTERM, lambda *_: server.terminate())
@@ -469,6 +472,17 @@ def db_upgrade(workspace: Workspace_ = None, db: Db = None) -> None:
     finally:
         engine.dispose()
     out.print(f"{ws.db_url}: {before or 'empty'} -> {after}", markup=False)
+
+
+@app.command()
+def schema(
+    sweep: Annotated[bool, typer.Option("--sweep", help="The sweep spec's schema")] = False,
+    out_file: Annotated[Path | None, typer.Option("--out", help="Write it to this file")] = None,
+) -> None:
+    """Print the experiment spec's JSON Schema for editors (--sweep: the sweep spec's)."""
+    from service.schema import emit_schema
+
+    emit_schema(sweep, out_file)  # an unwritable FILE: SpecError, exit 2 in main()
 
 
 def main() -> None:

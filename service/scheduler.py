@@ -9,6 +9,7 @@ stream back with ``ray.wait`` and are recorded as they arrive.
 from __future__ import annotations
 
 import logging
+import os
 import time
 from collections import OrderedDict
 from collections.abc import Callable
@@ -69,23 +70,55 @@ class RunSummary:
 # A private local Ray binds to loopback only. Ray turns 127.0.0.1 into the host's routed
 # address, so another loopback address is named: all of 127.0.0.0/8 stays on this host.
 LOCAL_NODE_IP = "127.0.0.2"
+# set by Ray in the environment of a Ray job's driver (`ray job submit`, `ccalib submit`)
+JOB_ENV_VAR = "RAY_JOB_CONFIG_JSON_ENV_VAR"
 
 
-def init_ray(address: str | None = None, num_cpus: int | None = None) -> None:
-    """Join ``address`` (a cluster, or ``auto``) or start a private local Ray."""
-    if ray.is_initialized():
-        return
-    if address:
-        ray.init(address=address, log_to_driver=False)
-    else:
-        # "local" never joins a stale cluster left in /tmp/ray by an earlier session
-        ray.init(
-            address="local",
-            num_cpus=num_cpus,
-            include_dashboard=False,
-            log_to_driver=False,
-            _node_ip_address=LOCAL_NODE_IP,
+def ray_target(address: str | None = None) -> tuple[str | None, str]:
+    """The cluster address a driver joins (None: start a private local Ray) and why.
+
+    An explicit ``address`` wins (``local`` forces the private Ray); else ``$RAY_ADDRESS``,
+    which Ray sets to its cluster's address in a Ray job's driver; else a private Ray. A
+    dashboard URL (``http://HEAD:8265``, what ``ray job`` reads from ``$RAY_ADDRESS``) is
+    refused with ``ValueError``: a driver joins by the cluster's address, ``HEAD:6379``."""
+    env = os.environ.get("RAY_ADDRESS") or None
+    address = address or env
+    if address is None or address == "local":
+        return None, "no cluster address given" if address is None else "address 'local'"
+    if address.startswith(("http://", "https://")):
+        raise ValueError(
+            f"Ray address {address} is a dashboard (Ray Jobs) address: a driver joins a "
+            "cluster by its address HEAD:6379 (or ray://HEAD:10001); to run on the cluster "
+            "through its dashboard, use `ccalib submit --address URL`"
         )
+    if address != env:
+        return address, "the address given"
+    if os.environ.get(JOB_ENV_VAR):
+        return address, "RAY_ADDRESS, set by the Ray job this driver runs in"
+    return address, "RAY_ADDRESS"
+
+
+def init_ray(address: str | None = None, num_cpus: int | None = None) -> str:
+    """Join the cluster :func:`ray_target` names, or start a private local Ray; returns one
+    plain line saying which (for the driver's output)."""
+    if ray.is_initialized():
+        return "Ray: already initialised in this process"
+    target, why = ray_target(address)
+    if target is not None:
+        ray.init(address=target, log_to_driver=False)
+        nodes = sum(1 for n in ray.nodes() if n.get("Alive"))
+        return (
+            f"Ray: joined the cluster at {target} ({why}): {nodes} node(s), {cluster_cpus()} CPUs"
+        )
+    # "local" never joins a stale cluster left in /tmp/ray by an earlier session
+    ray.init(
+        address="local",
+        num_cpus=num_cpus,
+        include_dashboard=False,
+        log_to_driver=False,
+        _node_ip_address=LOCAL_NODE_IP,
+    )
+    return f"Ray: started a private local Ray on {LOCAL_NODE_IP} ({why}): {cluster_cpus()} CPUs"
 
 
 def cluster_cpus() -> int:

@@ -2,7 +2,8 @@
 
 Everything that can be checked before a job runs is checked here — unknown keys, env ids and
 shift parameters, out-of-range values, empty grids, ``k`` larger than the calibration set — and
-reported as :class:`SpecError` naming the field path, the value and what is allowed.
+reported, all at once (:func:`parse_spec`), as :class:`SpecError` naming the field path, the
+value and what is allowed.
 
 The calibration method models (:data:`METHOD_SPECS`: ``CCDiscSpec``, ``CCNNSpec``) are derived
 from the library's registry (:mod:`ccalib.calibration.registry`): their fields, defaults and
@@ -17,7 +18,7 @@ import inspect
 import json
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Annotated, Any, Literal, Self, Union
+from typing import Annotated, Any, Literal, Self, TypeVar, Union
 
 import numpy as np
 import yaml
@@ -25,6 +26,7 @@ from pydantic import (
     BaseModel,
     ConfigDict,
     Field,
+    TypeAdapter,
     ValidationError,
     create_model,
     field_validator,
@@ -56,17 +58,29 @@ class SpecError(ValueError):
 
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    # a field's docstring is its description in the JSON Schema (service/schema.py)
+    model_config = ConfigDict(extra="forbid", frozen=True, use_attribute_docstrings=True)
+
+
+_M = TypeVar("_M", bound=_Strict)
+_Errors = list[tuple[str, str]]  # (field path, message)
 
 
 class AgentsSpec(_Strict):
+    """The agents: one per algo and seed, trained with the preset and screened."""
+
     algos: list[Literal["dqn", "ddqn", "cql"]] = Field(default=["dqn"], min_length=1)
+    """The algorithms trained."""
     seeds: int | list[int] = 3
+    """n (seeds 0..n-1, n >= 1) or a non-empty list of distinct seeds >= 0."""
     preset: Literal["thesis", "zoo"] = "thesis"
+    """Hyperparameter preset (thesis Table B.1, or rl-zoo); overrides win."""
     overrides: dict[str, Any] = Field(default_factory=dict)
-    # keep a seed only if its uncalibrated nominal mean return >= threshold (default: Table B.3)
+    """Single hyperparameters replacing the preset's (total_timesteps, learning_rate, ...)."""
     threshold: float | None = None
+    """Keep a seed only if its nominal mean return >= threshold (default: thesis Table B.3)."""
     nominal_episodes: int = Field(default=100, ge=1, le=10_000)
+    """Greedy episodes of the nominal screening that threshold applies to."""
 
     @field_validator("seeds")
     @classmethod
@@ -95,6 +109,7 @@ class _MethodSpec(_Strict):
 
     name: str  # a Literal of the method's name in every derived model (the discriminator)
     label: str | None = None
+    """The name reports and MLflow use (default: the method's name); not part of a job key."""
 
     def calibrator_params(self) -> dict[str, Any]:
         """The constructor parameters: every field but name and label, options merged in."""
@@ -188,37 +203,58 @@ def validate_method(
         return None, [(".".join(map(str, e["loc"])), _message(dict(e))) for e in exc.errors()]
 
 
+def _calibration_rules(transitions: int | None, methods: list[_MethodSpec]) -> list[str]:
+    """The rules between the methods (distinct labels) and with ``transitions`` (CC-NN ``k``
+    at most the calibration set; skipped when ``transitions`` is None, i.e. invalid)."""
+    labels = [method_label(m) for m in methods]
+    errors = [
+        f"two methods share the label {x!r}: give each a distinct 'label'"
+        for x in sorted({x for x in labels if labels.count(x) > 1})
+    ]
+    for m in methods:
+        k = getattr(m, "k", None) if isinstance(m, CCNNSpec) else None
+        if transitions is None or k is None or k <= transitions:
+            continue
+        msg = f"cc-nn k = {k} is larger than the calibration set (transitions = {transitions})"
+        if msg not in errors:
+            errors.append(msg)
+    return errors
+
+
 class CalibrationSpec(_Strict):
+    """Observe each kept agent in the nominal env, then fit every method."""
+
     transitions: int = Field(default=10_000, ge=10, le=10_000_000)
+    """Nominal transitions observed per agent (the calibration set)."""
     seed: int = Field(default=0, ge=0)
+    """First reset seed of the calibration episodes."""
     methods: list[MethodSpec] = Field(min_length=1)
+    """The calibration methods (cc-disc, cc-nn); labels must be distinct."""
 
     @model_validator(mode="after")
     def _check(self) -> CalibrationSpec:
-        labels = [method_label(m, i) for i, m in enumerate(self.methods)]
-        dupes = sorted({x for x in labels if labels.count(x) > 1})
-        if dupes:
-            raise ValueError(
-                f"two methods share the label {dupes[0]!r}: give each a distinct 'label'"
-            )
-        for m in self.methods:
-            if isinstance(m, CCNNSpec) and m.k > self.transitions:  # type: ignore[attr-defined]
-                raise ValueError(
-                    f"cc-nn k = {m.k} is larger than the calibration set "
-                    f"(transitions = {self.transitions})"
-                )
+        errors = _calibration_rules(self.transitions, list(self.methods))
+        if errors:
+            details = [_error((), msg, None) for msg in errors]
+            raise ValidationError.from_exception_data(type(self).__name__, details)
         return self
 
 
 class GridRange(_Strict):
+    """``num`` values from ``start`` to ``stop``, both included (numpy ``linspace``)."""
+
     start: float
     stop: float
     num: int = Field(ge=1, le=10_000)
 
 
 class ShiftSpec(_Strict):
-    param: str | None = None  # default: the env's thesis shift parameter
+    """The shifted physics parameter and its grid."""
+
+    param: str | None = None
+    """The shifted parameter (default: the one the thesis shifts for the env)."""
     values: Literal["thesis"] | list[float] | GridRange = "thesis"
+    """thesis (the thesis grid), a list of values, or {start, stop, num}."""
 
     @field_validator("values")
     @classmethod
@@ -229,22 +265,37 @@ class ShiftSpec(_Strict):
 
 
 class EvaluationSpec(_Strict):
+    """Paired episodes of the uncalibrated and every calibrated policy over the shift grid."""
+
     episodes: int = Field(default=250, ge=1, le=100_000)
+    """Paired episodes per shift value and policy."""
     seed: int = Field(default=0, ge=0)
+    """First reset seed of the evaluation episodes."""
     shift: ShiftSpec = Field(default_factory=ShiftSpec)
-    r_min: float | None = None  # default: thesis Table B.3
+    r_min: float | None = None
+    """The return floor of the improvement ratio (default: thesis Table B.3)."""
 
 
 class ReportSpec(_Strict):
+    """The bootstrap of the headline number's confidence interval."""
+
     reps: int = Field(default=50_000, ge=100, le=10_000_000)
+    """Bootstrap resamples."""
     level: float = Field(default=0.95, gt=0.0, lt=1.0)
+    """Confidence level."""
     seed: int = 0
+    """Bootstrap seed."""
 
 
 class ExperimentSpec(_Strict):
+    """A ccalib experiment: train agents, calibrate them, evaluate them under shift."""
+
     name: str = Field(min_length=1, max_length=200, pattern=r"^[A-Za-z0-9][A-Za-z0-9_.\-]*$")
-    env: str
+    """The experiment's name: letters, digits, _ . - (max 200)."""
+    env: str = Field(json_schema_extra={"enum": list(ENV_IDS)})  # checked by _env
+    """The gymnasium env id."""
     physics: Literal[*PHYSICS_MODES] = "consistent"  # type: ignore[valid-type]
+    """consistent, or reference: the thesis code's setattr-only shift."""
     agents: AgentsSpec = Field(default_factory=AgentsSpec)
     calibration: CalibrationSpec
     evaluation: EvaluationSpec = Field(default_factory=EvaluationSpec)
@@ -265,16 +316,7 @@ class ExperimentSpec(_Strict):
         return self.evaluation.shift.param or SHIFTS[self.env].param
 
     def shift_values(self) -> list[float]:
-        from ccalib.envs import thesis_grid
-
-        v = self.evaluation.shift.values
-        if v == "thesis":
-            grid = np.asarray(thesis_grid(self.env), dtype=float)
-        elif isinstance(v, GridRange):
-            grid = np.linspace(v.start, v.stop, v.num)
-        else:
-            grid = np.asarray(v, dtype=float)
-        return [float(x) for x in np.round(grid, 10)]
+        return shift_grid(self.env, self.evaluation.shift.values)
 
     def threshold(self) -> float:
         from ccalib.agents import REWARD_THRESHOLDS
@@ -290,6 +332,19 @@ class ExperimentSpec(_Strict):
 
     def spec_hash(self) -> str:
         return content_key(self.model_dump(mode="json"))
+
+
+def shift_grid(env: str, values: Any) -> list[float]:
+    """The shift values ``ShiftSpec.values`` stands for in ``env``, rounded to 10 decimals."""
+    from ccalib.envs import thesis_grid
+
+    if values == "thesis":
+        grid = np.asarray(thesis_grid(env), dtype=float)
+    elif isinstance(values, GridRange):
+        grid = np.linspace(values.start, values.stop, values.num)
+    else:
+        grid = np.asarray(values, dtype=float)
+    return [float(x) for x in np.round(grid, 10)]
 
 
 def method_label(method: _MethodSpec, index: int = 0) -> str:
@@ -317,52 +372,105 @@ def _message(err: dict[str, Any]) -> str:
     return f"{msg} (got {shown})" if shown and "got" not in msg else msg
 
 
-def _semantic_checks(spec: ExperimentSpec) -> list[tuple[str, str]]:
-    """Checks that need the library's knowledge of envs and agents."""
-    from ccalib.agents import resolve_hparams
-    from ccalib.envs import PARAMETERS, validate_shift
-
-    errors: list[tuple[str, str]] = []
-    for algo in spec.agents.algos:
-        try:
-            resolve_hparams(spec.env, algo, spec.agents.preset, spec.agents.overrides)
-        except ValueError as exc:
-            errors.append(("agents.overrides", str(exc)))
-            break
+def _part(model: type[_M], raw: Any, keys: tuple[str, ...]) -> _M | None:
+    """``model`` validated from the ``keys`` of the mapping ``raw`` alone (its other fields
+    take their defaults), or None when ``raw`` is no mapping or one of those keys is invalid."""
+    if not isinstance(raw, Mapping):
+        return None
     try:
-        values = spec.shift_values()
+        return model.model_validate({k: raw[k] for k in keys if k in raw})
+    except ValidationError:
+        return None
+
+
+def _field_value(model: type[BaseModel], name: str, raw: Mapping[str, Any]) -> Any:
+    """Field ``name`` of ``model`` validated from ``raw`` by its type and constraints (for a
+    field without field validators), its default when absent; None when invalid."""
+    field = model.model_fields[name]
+    if name not in raw:
+        return field.get_default(call_default_factory=True)
+    try:
+        return TypeAdapter(Annotated[field.annotation, *field.metadata]).validate_python(raw[name])
+    except ValidationError:
+        return None
+
+
+def _calibration_checks(cal: Any) -> _Errors:
+    """:func:`_calibration_rules` over the methods that are valid on their own."""
+    if not isinstance(cal, Mapping) or not isinstance(cal.get("methods"), list):
+        return []
+    methods = [validate_method(m)[0] for m in cal["methods"] if isinstance(m, Mapping)]
+    valid = [m for m in methods if m is not None]
+    transitions = _field_value(CalibrationSpec, "transitions", cal)
+    return [("calibration", msg) for msg in _calibration_rules(transitions, valid)]
+
+
+def _override_checks(env: str, agents: AgentsSpec) -> _Errors:
+    """The overrides against the preset of every algo (the first failure)."""
+    from ccalib.agents import resolve_hparams
+
+    for algo in agents.algos:
+        try:
+            resolve_hparams(env, algo, agents.preset, agents.overrides)
+        except ValueError as exc:
+            return [("agents.overrides", str(exc))]
+    return []
+
+
+def _shift_checks(env: str, param: ShiftSpec | None, grid: ShiftSpec | None) -> _Errors:
+    """The shift parameter (``param.param``) and its grid (``grid.values``) against the env;
+    None for a part that is invalid by itself."""
+    from ccalib.envs import PARAMETERS, SHIFTS, validate_shift
+
+    errors: _Errors = []
+    name = None if param is None else (param.param or SHIFTS[env].param)
+    if name is not None and name not in PARAMETERS[env]:
+        allowed = ", ".join(PARAMETERS[env])
+        msg = f"unknown parameter {name!r} for {env}; allowed: {allowed}"
+        errors.append(("evaluation.shift.param", msg))
+        name = None
+    if grid is None:
+        return errors
+    try:
+        values = shift_grid(env, grid.values)
+        if not values:
+            raise ValueError("the shift grid is empty")
+        if name is not None:
+            validate_shift(env, name, values)
     except ValueError as exc:
         errors.append(("evaluation.shift.values", str(exc)))
-        return errors
-    if not values:
-        errors.append(("evaluation.shift.values", "the shift grid is empty"))
-    param = spec.shift_param()
-    if param not in PARAMETERS[spec.env]:
-        allowed = ", ".join(PARAMETERS[spec.env])
-        errors.append(
-            (
-                "evaluation.shift.param",
-                f"unknown parameter {param!r} for {spec.env}; allowed: {allowed}",
-            )
-        )
-    elif values:
-        try:
-            validate_shift(spec.env, param, values)
-        except ValueError as exc:
-            errors.append(("evaluation.shift.values", str(exc)))
     return errors
 
 
+def _semantic_checks(data: Mapping[str, Any]) -> _Errors:
+    """Checks that need the library's knowledge of envs, agents and methods, read from the raw
+    mapping: each runs when its own inputs are valid, whatever else in the spec is not, so its
+    errors are reported together with pydantic's."""
+    errors = _calibration_checks(data.get("calibration"))
+    env = data.get("env")
+    if not isinstance(env, str) or env not in ENV_IDS:
+        return errors
+    agents = _part(AgentsSpec, data.get("agents", {}), ("algos", "preset", "overrides"))
+    if agents is not None:
+        errors += _override_checks(env, agents)
+    evaluation = data.get("evaluation", {})
+    shift = evaluation.get("shift", {}) if isinstance(evaluation, Mapping) else None
+    param, grid = _part(ShiftSpec, shift, ("param",)), _part(ShiftSpec, shift, ("values",))
+    return errors + _shift_checks(env, param, grid)
+
+
 def parse_spec(data: Any, source: str = "spec") -> ExperimentSpec:
-    """Validate a spec given as a mapping; raises :class:`SpecError`."""
+    """Validate a spec given as a mapping; raises :class:`SpecError` listing every error at
+    once: pydantic's (types, bounds, unknown keys, the library's method checks) and those of
+    the semantic checks whose inputs are valid."""
     if not isinstance(data, dict):
         raise SpecError([("(root)", "the spec must be a YAML mapping")], source)
+    errors: _Errors = []
     try:
         spec = ExperimentSpec.model_validate(data)
     except ValidationError as exc:
         errors = [(_loc(tuple(e["loc"])), _message(dict(e))) for e in exc.errors()]
-        raise SpecError(errors, source) from None
-    errors = _semantic_checks(spec)
+    errors += [e for e in _semantic_checks(data) if e not in errors]
     if errors:
         raise SpecError(errors, source)
     return spec

@@ -6,6 +6,7 @@ driver process opens on them.
 <workspace>/mlartifacts/    MLflow artefacts of the embedded store
 <workspace>/artifacts/      models, calibrators, per-episode returns (content-keyed)
 <workspace>/reports/<exp>/  Markdown reports, CSV tables and figures
+<workspace>/logs/           third-party output of each run (service.logs), newest 20
 
 A workspace holds one :class:`~service.store.Store` and one MLflow ``Tracker``, opened on first
 use and kept until :meth:`Workspace.close` (or the end of a ``with`` block). Code handed a
@@ -81,6 +82,12 @@ class Workspace:
     @property
     def reports(self) -> Path:
         return self.root / "reports"
+
+    @property
+    def logs(self) -> Path:
+        """The folder of the runs' log files (``ccalib-<time>-<pid>.log``, see
+        :mod:`service.logs`)."""
+        return self.root / "logs"
 
     def artefacts(self) -> ArtefactStore:
         return ArtefactStore(self.root / "artifacts")

@@ -44,9 +44,13 @@ class Domain(_Strict):
     """Where one parameter's values come from: exactly one of the four keys."""
 
     grid: list[Any] | None = Field(default=None, min_length=1)
+    """Every value, in order."""
     choice: list[Any] | None = Field(default=None, min_length=1)
+    """Random draws from these values."""
     uniform: tuple[float, float] | None = None
+    """Random draws from [lo, hi]."""
     loguniform: tuple[float, float] | None = None
+    """Random draws from [lo, hi] on a log scale (lo > 0)."""
 
     @model_validator(mode="after")
     def _one(self) -> Domain:
@@ -87,17 +91,28 @@ class SweepSpec(_Strict):
     """A sweep over calibration hyperparameters on the kept agents of one experiment."""
 
     name: str = Field(min_length=1, max_length=200, pattern=r"^[A-Za-z0-9][A-Za-z0-9_.\-]*$")
+    """The sweep's name: letters, digits, _ . - (max 200)."""
     experiment: str = Field(min_length=1)
+    """An experiment in the same results database, its agents trained."""
     method: Literal[METHOD_NAMES]  # type: ignore[valid-type]
-    algo: str | None = None  # default: the experiment's only algo
+    """The calibration method searched."""
+    algo: str | None = None
+    """One of the experiment's algos (default: its only one)."""
     base: dict[str, Any] = Field(default_factory=dict)
+    """Fixed method parameters of every trial (any method field, and options)."""
     search: dict[str, Domain] = Field(min_length=1)
+    """One domain per searched parameter."""
     num_samples: int = Field(default=1, ge=1, le=MAX_TRIALS)
-    seed: int = Field(default=0, ge=0)  # for choice / uniform / loguniform draws
+    """Draws of the random domains per grid point."""
+    seed: int = Field(default=0, ge=0)
+    """Seed of the choice / uniform / loguniform draws."""
     evaluation: EvaluationOverride = Field(default_factory=EvaluationOverride)
     metric: Literal["headline"] = "headline"
+    """The trial metric: the headline improvement ratio."""
     mode: Literal["max", "min"] = "max"
+    """Whether a larger (max) or smaller metric ranks first."""
     max_concurrent_trials: int | None = Field(default=None, ge=1)
+    """At most this many trials at once (default: as many as the CPUs allow)."""
 
     def spec_hash(self) -> str:
         return content_key(self.model_dump(mode="json"))
@@ -230,24 +245,44 @@ def trial_configs(sweep: SweepSpec) -> list[TrialConfig]:
     return out
 
 
+TRIAL_INPUTS = ("method", "base", "search", "num_samples", "seed")
+"""The fields the trial configs are made of (:func:`expand_search`, :func:`trial_configs`)."""
+
+
+def _trial_part(data: Mapping[str, Any]) -> SweepSpec | None:
+    """A sweep with only the :data:`TRIAL_INPUTS` of ``data`` (validated; placeholders for
+    the other required fields), or None when one of them is invalid."""
+    part = {k: data[k] for k in TRIAL_INPUTS if k in data}
+    try:
+        return SweepSpec.model_validate({**part, "name": "trials", "experiment": "trials"})
+    except ValidationError:
+        return None
+
+
 def parse_sweep(data: Any, source: str = "sweep") -> SweepSpec:
     """Validate a sweep spec given as a mapping (every trial config included); raises
-    :class:`SpecError` with field paths. Checks against the experiment come in
-    :func:`service.sweeps.plan.resolve_sweep`."""
+    :class:`SpecError` with field paths, listing pydantic's errors together with the trial
+    configs' whenever the fields those are made of are valid. Checks against the experiment
+    come in :func:`service.sweeps.plan.resolve_sweep`."""
     if not isinstance(data, dict):
         raise SpecError([("(root)", "the sweep spec must be a YAML mapping")], source)
+    errors: list[tuple[str, str]] = []
     try:
-        sweep = SweepSpec.model_validate(data)
+        sweep: SweepSpec | None = SweepSpec.model_validate(data)
     except ValidationError as exc:
+        sweep = None
         errors = [
             (".".join(str(p) for p in e["loc"]) or "(root)", _message(dict(e)))
             for e in exc.errors()
         ]
-        raise SpecError(errors, source) from None
-    try:
-        trial_configs(sweep)
-    except SpecError as exc:
-        raise SpecError(exc.errors, source) from None
+    trials = sweep if sweep is not None else _trial_part(data)
+    if trials is not None:
+        try:
+            trial_configs(trials)
+        except SpecError as exc:
+            errors += [e for e in exc.errors if e not in errors]
+    if errors or sweep is None:
+        raise SpecError(errors, source)
     return sweep
 
 

@@ -1,5 +1,6 @@
 """Distribution: a real two-node Ray cluster on loopback (`ray start --head` + `ray start
---address`), an experiment submitted with `ccalib submit`, jobs spread over both nodes.
+--address`), an experiment submitted with `ccalib submit` or with `ray job submit -- ccalib
+run`, jobs spread over both nodes.
 
 The two nodes get their own loopback addresses (127.0.0.2 and 127.0.0.3): Ray would turn
 127.0.0.1 into the host's routed address, and all traffic here stays on loopback."""
@@ -8,19 +9,22 @@ from __future__ import annotations
 
 import contextlib
 import os
+import shutil
 import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import time
 import urllib.error
 import urllib.request
+import uuid
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
 import yaml
-from procs import descendants, tasks_under
+from procs import cmdline, descendants, tasks_under
 from tiny_spec import TINY_SPEC
 
 from service.store import Store, sqlite_url
@@ -44,7 +48,9 @@ def _node_ports() -> list[str]:
 
 
 def _stop(proc: subprocess.Popen[bytes]) -> None:
-    """Stop a `ray start --block` and everything it started (its own process group)."""
+    """Stop a `ray start --block` and everything it started: its own process group, then any
+    descendant that left the group (Ray gives workers and job drivers their own)."""
+    started = {pid: cmdline(pid) for pid in descendants(proc.pid)}
     with contextlib.suppress(ProcessLookupError):
         os.killpg(proc.pid, signal.SIGTERM)
     try:
@@ -53,22 +59,34 @@ def _stop(proc: subprocess.Popen[bytes]) -> None:
         with contextlib.suppress(ProcessLookupError):
             os.killpg(proc.pid, signal.SIGKILL)
         proc.wait(timeout=10)
+    for pid, line in started.items():
+        if line and cmdline(pid) == line:  # still the same process: a leftover of this node
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGKILL)
 
 
-@pytest.fixture
-def two_node_cluster(tmp_path: Path) -> Iterator[tuple[str, str, subprocess.Popen[bytes]]]:
+Cluster = tuple[str, str, subprocess.Popen[bytes]]  # GCS address, dashboard URL, worker node
+
+
+@contextlib.contextmanager
+def _two_node_cluster(logs: Path) -> Iterator[Cluster]:
+    """A head (127.0.0.2, with the dashboard and job server) and a worker node (127.0.0.3),
+    one CPU each, in a Ray temp dir of their own: their `ray_current_cluster` file stays out
+    of /tmp/ray (other sessions' `ray.init()` never finds them) and a Ray job's RAY_ADDRESS
+    names this cluster, whatever other Rays run on the host."""
     gcs, dashboard = _free_port(), _free_port()
     # a node with ccalib installed: the job's `ccalib run` entrypoint is on its PATH
     path = f"{Path(sys.executable).parent}{os.pathsep}{os.environ.get('PATH', '')}"
-    env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0", "PATH": path}
+    # no drain on SIGTERM: a node stops at once, not after the drain's 30 s
+    env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0", "PATH": path,
+           "RAY_GRACEFUL_SHUTDOWN_DRAIN_TIMEOUT_S": "0"}  # fmt: skip
     env.pop("RAY_ADDRESS", None)
-    logs = tmp_path / "ray-logs"
-    logs.mkdir()
+    temp = tempfile.mkdtemp(prefix="ccalib-ray-", dir="/tmp")  # short: Ray's socket paths
     files = contextlib.ExitStack()
     common = {"env": env, "start_new_session": True, "stdin": subprocess.DEVNULL}
     head = subprocess.Popen(
         [RAY, "start", "--head", f"--port={gcs}", "--num-cpus=1", "--include-dashboard=true",
-         "--dashboard-host=127.0.0.1", f"--dashboard-port={dashboard}",
+         "--dashboard-host=127.0.0.1", f"--dashboard-port={dashboard}", f"--temp-dir={temp}",
          f"--ray-client-server-port={_free_port()}", f"--node-ip-address={HEAD_IP}", "--block", *_node_ports()],
         stdout=files.enter_context(open(logs / "head.out", "wb")),  # noqa: SIM115
         stderr=subprocess.STDOUT, **common,
@@ -80,7 +98,7 @@ def two_node_cluster(tmp_path: Path) -> Iterator[tuple[str, str, subprocess.Pope
         _wait_for_dashboard(api, head)
         worker = subprocess.Popen(
             [RAY, "start", f"--address={address}", "--num-cpus=1", f"--node-ip-address={WORKER_IP}",
-             "--block", *_node_ports()],
+             f"--temp-dir={temp}", "--block", *_node_ports()],
             stdout=files.enter_context(open(logs / "worker.out", "wb")),  # noqa: SIM115
             stderr=subprocess.STDOUT, **common,
         )  # fmt: skip
@@ -91,10 +109,23 @@ def two_node_cluster(tmp_path: Path) -> Iterator[tuple[str, str, subprocess.Pope
         for proc in reversed(procs):
             _stop(proc)
         files.close()
-        current = Path("/tmp/ray/ray_current_cluster")  # left by `ray start`: not ours to keep
-        with contextlib.suppress(OSError):
-            if current.read_text().strip() == f"{HEAD_IP}:{gcs}":
-                current.unlink()
+        shutil.rmtree(temp, ignore_errors=True)
+
+
+@pytest.fixture
+def two_node_cluster(tmp_path: Path) -> Iterator[Cluster]:
+    """A cluster of the test's own: the test may kill a node."""
+    logs = tmp_path / "ray-logs"
+    logs.mkdir()
+    with _two_node_cluster(logs) as cluster:
+        yield cluster
+
+
+@pytest.fixture(scope="module")
+def shared_cluster(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Cluster]:
+    """One cluster for the tests that leave it whole (a cluster takes ~40 s to start)."""
+    with _two_node_cluster(tmp_path_factory.mktemp("ray-logs")) as cluster:
+        yield cluster
 
 
 def _wait_for_dashboard(api: str, head: subprocess.Popen[bytes], timeout: float = 120) -> None:
@@ -113,7 +144,8 @@ def _wait_for_dashboard(api: str, head: subprocess.Popen[bytes], timeout: float 
     raise TimeoutError("the Ray dashboard did not come up")
 
 
-def _wait_for_nodes(api: str, n: int, timeout: float = 120) -> None:
+def _wait_for_nodes(api: str, n: int, timeout: float = 120) -> set[str]:
+    """The ids of the cluster's live nodes, once there are ``n``."""
     import json
 
     deadline = time.monotonic() + timeout
@@ -121,9 +153,9 @@ def _wait_for_nodes(api: str, n: int, timeout: float = 120) -> None:
         proc = subprocess.run([RAY, "list", "nodes", "--address", api, "--format", "json"],
                               capture_output=True, text=True, timeout=60)  # fmt: skip
         with contextlib.suppress(ValueError):
-            nodes = json.loads(proc.stdout)
-            if sum(1 for x in nodes if x.get("state") == "ALIVE") >= n:
-                return
+            alive = {x["node_id"] for x in json.loads(proc.stdout) if x.get("state") == "ALIVE"}
+            if len(alive) >= n:
+                return alive
         time.sleep(1)
     raise TimeoutError(f"{n} Ray nodes did not come up")
 
@@ -154,9 +186,7 @@ def _wait_for_job(api: str, job_id: str, timeout: float = 400) -> tuple[object, 
     return status, client.get_job_logs(job_id)
 
 
-def test_a_node_lost_mid_job_is_survived(
-    two_node_cluster: tuple[str, str, subprocess.Popen[bytes]], tmp_path: Path
-) -> None:
+def test_a_node_lost_mid_job_is_survived(two_node_cluster: Cluster, tmp_path: Path) -> None:
     """The worker node dies (all its processes SIGKILLed) while it trains an agent: Ray
     retries the job on the surviving node and the experiment completes."""
     from ray.job_submission import JobStatus
@@ -182,11 +212,11 @@ def test_a_node_lost_mid_job_is_survived(
 
 
 def test_submit_to_a_two_node_cluster_uses_both_nodes(
-    two_node_cluster: tuple[str, str, subprocess.Popen[bytes]], tmp_path: Path
+    shared_cluster: Cluster, tmp_path: Path
 ) -> None:
     from ray.job_submission import JobStatus, JobSubmissionClient
 
-    _, api, _ = two_node_cluster
+    _, api, _ = shared_cluster
     spec = {**TINY_SPEC, "name": "tiny-cluster"}
     spec_path = tmp_path / "tiny-cluster.yaml"
     spec_path.write_text(yaml.safe_dump(spec))
@@ -215,6 +245,40 @@ def test_submit_to_a_two_node_cluster_uses_both_nodes(
     # the two concurrently trained agents ran on different nodes: both nodes did work
     assert len({j.node_id for j in jobs}) == 2
     assert len({j.node_id for j in jobs if j.kind == "train"}) == 2
+
+
+def test_ray_job_submit_of_ccalib_run_joins_the_cluster(
+    shared_cluster: Cluster, tmp_path: Path
+) -> None:
+    """`ray job submit --working-dir DIR -- ccalib run SPEC` (the README's other form of
+    `ccalib submit`): the driver joins the cluster it runs in, through the RAY_ADDRESS Ray
+    gives a job's driver, instead of starting a private Ray; every job runs on its nodes."""
+    from ray.job_submission import JobStatus
+
+    address, api, _ = shared_cluster
+    work = tmp_path / "job"  # the uploaded working dir: the spec alone
+    work.mkdir()
+    (work / "tiny-ray-job.yaml").write_text(yaml.safe_dump({**TINY_SPEC, "name": "tiny-ray-job"}))
+    workspace = tmp_path / "ws"
+    job_id = f"ccalib-test-{uuid.uuid4().hex[:12]}"
+    env = {k: v for k, v in os.environ.items() if not k.startswith("RAY_")}  # no $RAY_ADDRESS
+    env["RAY_USAGE_STATS_ENABLED"] = "0"
+    proc = subprocess.run(
+        [RAY, "job", "submit", "--address", api, "--submission-id", job_id, "--working-dir",
+         str(work), "--", "ccalib", "run", "tiny-ray-job.yaml", "--workspace", str(workspace),
+         "--no-progress"],
+        capture_output=True, text=True, timeout=400, env=env, cwd=tmp_path,
+    )  # fmt: skip
+    status, logs = _wait_for_job(api, job_id, timeout=60)
+    assert proc.returncode == 0 and status == JobStatus.SUCCEEDED, proc.stderr + logs
+    joined = f"Ray: joined the cluster at {address} (RAY_ADDRESS, set by the Ray job this driver"
+    assert joined in logs and "private local Ray" not in logs, logs
+    assert "ran 12 jobs" in proc.stdout  # `ray job submit` follows the job's logs to the end
+    with Store(sqlite_url(workspace / "results.db")) as store:
+        experiment, jobs = store.experiment("tiny-ray-job"), store.jobs()
+    assert experiment is not None and experiment.status == "done"
+    assert len(jobs) == 12 and {j.status for j in jobs} == {"done"}
+    assert {j.node_id for j in jobs} <= _wait_for_nodes(api, 2)  # this cluster's nodes
 
 
 def test_submit_refuses_a_bad_spec_before_contacting_the_cluster(tmp_path: Path) -> None:

@@ -125,23 +125,32 @@ def _cli(*args: str, cwd: Path) -> subprocess.CompletedProcess[str]:
     )  # fmt: skip
 
 
+def _two_errors() -> dict[str, Any]:
+    """A spec with a structural error (a method's alpha) and a semantic one (the shift param)."""
+    spec = _with("calibration.methods.0.alpha", 1.5)
+    spec["evaluation"]["shift"]["param"] = "lenght"
+    return spec
+
+
 @pytest.mark.parametrize(
-    ("spec", "field"),
+    ("spec", "fields"),
     [
-        (_with("colour", "red"), "colour"),
-        (_with("env", "Pong-v5"), "env"),
-        (_with("calibration.methods.0.alpha", 1.5), "calibration.methods.0.alpha"),
+        (_with("colour", "red"), ["colour"]),
+        (_with("env", "Pong-v5"), ["env"]),
+        (_with("calibration.methods.0.alpha", 1.5), ["calibration.methods.0.alpha"]),
+        (_two_errors(), ["calibration.methods.0.alpha", "evaluation.shift.param"]),
     ],
 )
 def test_cli_rejects_bad_spec_with_exit_2_and_writes_nothing(
-    tmp_path: Path, spec: dict[str, Any], field: str
+    tmp_path: Path, spec: dict[str, Any], fields: list[str]
 ) -> None:
     path = tmp_path / "bad.yaml"
     path.write_text(yaml.safe_dump(spec))
     workspace = tmp_path / "ws"
     proc = _cli("run", str(path), "--workspace", str(workspace), cwd=tmp_path)
     assert proc.returncode == 2, proc.stderr
-    assert field in proc.stderr
+    for field in fields:
+        assert f"  {field}: " in proc.stderr, proc.stderr
     assert not workspace.exists()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.yaml"]
 
@@ -253,6 +262,86 @@ def test_every_method_error_is_reported() -> None:
         "calibration.methods.1.k",
         "calibration.methods.1.options.index",
     ]
+
+
+# ---- every error of a spec at once ----
+
+
+def test_structural_and_semantic_errors_are_reported_together() -> None:
+    with pytest.raises(SpecError) as info:
+        parse_spec(_two_errors())
+    errors = dict(info.value.errors)
+    assert list(errors) == ["calibration.methods.0.alpha", "evaluation.shift.param"]
+    assert "1.5" in errors["calibration.methods.0.alpha"]
+    assert "'lenght'" in errors["evaluation.shift.param"]
+    assert "allowed: length, gravity" in errors["evaluation.shift.param"]
+    text = str(info.value)
+    assert "calibration.methods.0.alpha" in text and "evaluation.shift.param" in text
+
+
+def test_each_semantic_check_runs_when_its_own_inputs_are_valid() -> None:
+    spec = _two_errors()
+    spec["colour"] = "red"
+    spec["agents"]["seeds"] = 0  # agents invalid, but not the inputs of the overrides check
+    spec["agents"]["overrides"] = {"lerning_rate": 1e-3}
+    spec["calibration"]["methods"].append({"name": "cc-nn", "k": 5000})  # label + k
+    with pytest.raises(SpecError) as info:
+        parse_spec(spec)
+    paths = [p for p, _ in info.value.errors]
+    assert set(paths) == {
+        "colour",
+        "agents.seeds",
+        "agents.overrides",
+        "calibration",
+        "calibration.methods.0.alpha",
+        "evaluation.shift.param",
+    }
+    messages = [m for p, m in info.value.errors if p == "calibration"]
+    assert len(messages) == 2 and "share the label 'cc-nn'" in messages[0]
+    assert "k = 5000 is larger than the calibration set" in messages[1]
+    assert len(paths) == len(set(info.value.errors))  # no error twice
+
+
+@pytest.mark.parametrize(
+    ("path", "value", "skipped"),
+    [
+        ("env", "Pong-v5", ["evaluation.shift.param", "agents.overrides"]),  # need the env
+        ("transitions", 5, ["calibration"]),  # the k rule needs valid transitions
+    ],
+)
+def test_a_check_with_an_invalid_input_is_skipped(
+    path: str, value: Any, skipped: list[str]
+) -> None:
+    spec = _two_errors()
+    spec["agents"]["overrides"] = {"lerning_rate": 1e-3}
+    spec["calibration"]["methods"][1]["k"] = 5000
+    (spec["calibration"] if path == "transitions" else spec)[path] = value
+    with pytest.raises(SpecError) as info:
+        parse_spec(spec)
+    paths = [p for p, _ in info.value.errors]
+    assert "calibration.methods.0.alpha" in paths
+    assert any(p.endswith(path) for p in paths) and not set(skipped) & set(paths), paths
+
+
+def test_sweep_structural_and_trial_errors_are_reported_together() -> None:
+    from service.sweeps.spec import parse_sweep
+
+    sweep = {
+        "name": "bad name",
+        "experiment": "tiny",
+        "method": "cc-disc",
+        "base": {"bins": 6},
+        "search": {"alpha": {"grid": [0.1, 1.5]}},
+    }
+    with pytest.raises(SpecError) as info:
+        parse_sweep(sweep)
+    paths = [p for p, _ in info.value.errors]
+    assert paths == ["name", "search.alpha"], info.value
+    assert 'in trial {"alpha": 1.5}' in dict(info.value.errors)["search.alpha"]
+    bad_search = {**sweep, "search": {"alpha": {"grid": []}}}  # no trials to check
+    with pytest.raises(SpecError) as info:
+        parse_sweep(bad_search)
+    assert [p for p, _ in info.value.errors] == ["name", "search.alpha.grid"]
 
 
 def test_adaptive_options_and_tile_coding() -> None:
