@@ -7,7 +7,6 @@
 from __future__ import annotations
 
 import json
-import warnings
 from pathlib import Path
 from typing import Any
 
@@ -34,8 +33,12 @@ class CalibratedPolicy(mlflow.pyfunc.PythonModel):
         self.q_fn = agent.q_fn()
         self.calibrator = calibrator_from_files(files)
 
-    # no type hints here: MLflow reads them as an input schema and warns about Any
-    def predict(self, context, model_input, params=None):  # noqa: ANN001, ANN201
+    # ``np.ndarray`` is a type hint MLflow accepts without inferring a schema from it (no
+    # "Add type hints" warning); the schema is the explicit signature saved with the model
+    def predict(
+        self, context: Any, model_input: np.ndarray, params: dict[str, Any] | None = None
+    ) -> np.ndarray:
+        """(B, obs_dim) observations (or one obs_dim vector) -> (B,) int64 actions."""
         obs = np.asarray(model_input, dtype=np.float32)
         if obs.ndim == 1:
             obs = obs[None, :]
@@ -52,11 +55,16 @@ def log_calibrated_policy(
     example: np.ndarray,
 ) -> None:
     """Save the policy as a pyfunc model and log it as artefact ``policy`` of run ``run_id``
-    (loadable as ``runs:/<run_id>/policy``). Uses the given client only: no global MLflow
-    state (``mlflow.set_tracking_uri`` would leak into the environment)."""
+    (loadable as ``runs:/<run_id>/policy``), with its signature (inferred from ``example``, a
+    batch of observations, and the policy's actions on it) and ``example`` as its input
+    example. The run's ``mlflow.log-model.history`` tag lists the model, as ``log_model``
+    would, so the UI's artifact view shows it as an MLflow Model (schema, example, how to
+    load it). Uses the given client only: no global MLflow state (``mlflow.set_tracking_uri``
+    would leak into the environment)."""
     import tempfile
 
-    from mlflow.models import infer_signature
+    from mlflow.models import Model, infer_signature
+    from mlflow.utils.mlflow_tags import MLFLOW_LOGGED_MODELS
 
     with tempfile.TemporaryDirectory() as d:
         policy = Path(d) / "policy.json"
@@ -67,14 +75,15 @@ def log_calibrated_policy(
         loaded.load_context(type("Context", (), {"artifacts": artifacts})())
         signature = infer_signature(example, loaded.predict(None, example))
         target = Path(d) / "policy"
-        with warnings.catch_warnings():
-            # the signature is given; MLflow still suggests an input example
-            warnings.filterwarnings("ignore", message=".*input example.*", category=UserWarning)
-            mlflow.pyfunc.save_model(
-                path=str(target),
-                python_model=str(MODEL_CODE),  # models from code: no pickled object
-                artifacts=artifacts,
-                signature=signature,
-                pip_requirements=REQUIREMENTS,
-            )
+        mlflow.pyfunc.save_model(
+            path=str(target),
+            python_model=str(MODEL_CODE),  # models from code: no pickled object
+            artifacts=artifacts,
+            signature=signature,
+            input_example=example,
+            pip_requirements=REQUIREMENTS,
+        )
         client.log_artifacts(run_id, str(target), "policy")
+        model = Model.load(target)
+        model.run_id, model.artifact_path = run_id, "policy"
+        client.set_tag(run_id, MLFLOW_LOGGED_MODELS, json.dumps([model.get_tags_dict()]))

@@ -6,6 +6,11 @@ files) and per evaluation (mean return, action change and fallback rate per shif
 per-episode returns table), and a report run. Every run is tagged with its ccalib job key; the
 ``tracking_runs`` table maps back. Logging is idempotent: a job already tracked in an
 experiment is skipped, so a resumed driver logs exactly what is missing.
+
+A job's run spans the job itself (``jobs.started_at`` to ``jobs.finished_at``, not the time
+the driver spent logging it) and is tagged with the Ray node and worker pid that ran it. The
+experiments are tagged as machine-learning ones (:data:`EXPERIMENT_KIND`); see
+:func:`experiment_url` for the link that opens the MLflow 3 UI on the runs table.
 """
 
 from __future__ import annotations
@@ -15,6 +20,7 @@ import io
 import json
 import tempfile
 import time
+from datetime import datetime, timedelta
 from pathlib import Path
 from typing import Any
 
@@ -27,6 +33,24 @@ from service.spec import ExperimentSpec
 from service.store import DONE, Store, upsert
 
 MAX_PARAM = 6000  # MLflow's limit on a param value
+# the MLflow experiment tag naming an experiment's kind; "custom_model_development" is the
+# UI's "Machine learning" kind (the other is "genai_development", the traces pages)
+EXPERIMENT_KIND = ("mlflow.experimentKind", "custom_model_development")
+# MLflow 3.18's UI picks an experiment page's view from its sidebar toggle, a ``workflowType``
+# URL parameter or else the browser's local storage (default: GenAI), not from the tag
+UI_VIEW = "workflowType=machine_learning"
+EPOCH = datetime(1970, 1, 1)
+
+
+def epoch_ms(at: datetime | None) -> int | None:
+    """A naive UTC datetime (the ``jobs`` table's) as MLflow's milliseconds since the epoch."""
+    return None if at is None else (at - EPOCH) // timedelta(milliseconds=1)
+
+
+def experiment_url(ui: str, experiment_id: str) -> str:
+    """The MLflow UI page of an experiment, on its training-runs view: ``ui`` is the server's
+    base URL, e.g. ``http://127.0.0.1:5000``."""
+    return f"{ui.rstrip('/')}/#/experiments/{experiment_id}?{UI_VIEW}"
 
 
 def _flat(prefix: str, obj: Any) -> dict[str, str]:
@@ -68,9 +92,13 @@ class Tracker:
             location = None
             if self.artifact_root is not None:
                 location = (self.artifact_root / name).resolve().as_uri()
-            exp_id = self.client.create_experiment(name, artifact_location=location)
+            exp_id = self.client.create_experiment(
+                name, artifact_location=location, tags=dict([EXPERIMENT_KIND])
+            )
         else:
             exp_id = exp.experiment_id
+            if exp.tags.get(EXPERIMENT_KIND[0]) is None:  # created before ccalib tagged it
+                self.client.set_experiment_tag(exp_id, *EXPERIMENT_KIND)
         self._experiments[name] = exp_id
         return exp_id
 
@@ -78,6 +106,16 @@ class Tracker:
         with self.store.session() as s:
             row = s.get(TrackingRun, (exp_id, key))
             return row.run_id if row else None
+
+    def _job_run(self, key: str) -> tuple[int | None, int | None, dict[str, str]]:
+        """The job's start and end (ms since the epoch) and its Ray node and worker pid tags."""
+        with self.store.session() as s:
+            job = s.get(Job, key)
+            if job is None:
+                return None, None, {}
+            tags = {"ccalib.ray_node_id": job.node_id, "ccalib.worker_pid": job.worker_pid}
+            done = {k: str(v) for k, v in tags.items() if v is not None}
+            return epoch_ms(job.started_at), epoch_ms(job.finished_at), done
 
     def _new_run(
         self,
@@ -91,7 +129,9 @@ class Tracker:
     ) -> str:
         from mlflow.entities import Param
 
+        start, _, where = self._job_run(key)
         tags = {"ccalib.job_key": key, "ccalib.kind": kind, "ccalib.experiment": spec.name}
+        tags.update(where)
         if parent:
             tags["mlflow.parentRunId"] = parent
         mlflow_exp = self.experiment_id(spec.name)
@@ -101,16 +141,19 @@ class Tracker:
             [mlflow_exp], filter_string=f"tags.`ccalib.job_key` = '{key}'"
         ):
             self.client.delete_run(stale.info.run_id)
-        run = self.client.create_run(mlflow_exp, run_name=name, tags=tags)
+        run = self.client.create_run(mlflow_exp, start_time=start, run_name=name, tags=tags)
         items = [Param(k, v) for k, v in params.items()]
         for i in range(0, len(items), 100):
             self.client.log_batch(run.info.run_id, params=items[i : i + 100])
         return run.info.run_id
 
-    def _metrics(self, run_id: str, series: dict[str, list[tuple[int, float]]]) -> None:
+    def _metrics(
+        self, run_id: str, series: dict[str, list[tuple[int, float]]], at: int | None = None
+    ) -> None:
+        """Log metric series (step, value); timestamped ``at`` (the job's end), else now."""
         from mlflow.entities import Metric
 
-        now = int(time.time() * 1000)
+        now = int(time.time() * 1000) if at is None else at
         items = [
             Metric(name, float(v), now, int(step))
             for name, pts in series.items()
@@ -121,7 +164,7 @@ class Tracker:
             self.client.log_batch(run_id, metrics=items[i : i + 1000])
 
     def _finish(self, exp_id: int, key: str, run_id: str) -> None:
-        self.client.set_terminated(run_id)
+        self.client.set_terminated(run_id, end_time=self._job_run(key)[1])
         with self.store.session() as s:
             upsert(
                 s,
@@ -177,7 +220,7 @@ class Tracker:
             }  # type: ignore[misc]
         series["nominal_return"] = [(0, agent.nominal_return)]
         series["train_seconds"] = [(0, agent.train_seconds)]
-        self._metrics(run, series)
+        self._metrics(run, series, self._job_run(key)[1])
         self.client.set_tag(run, "ccalib.kept", str(agent.nominal_return >= spec.threshold()))
         self.client.log_artifact(run, str(self.art.path(agent.model_uri)), "model")
         self._finish(exp_id, key, run)
@@ -201,7 +244,9 @@ class Tracker:
             for k, v in cal.summary.items()
             if isinstance(v, int | float) and not isinstance(v, bool) and v is not None
         }
-        self._metrics(run, {**numeric, "fit_seconds": [(0, cal.fit_seconds)]})
+        self._metrics(
+            run, {**numeric, "fit_seconds": [(0, cal.fit_seconds)]}, self._job_run(key)[1]
+        )
         self.client.log_artifacts(run, str(self.art.path(cal.artefact_uri)), "calibrator")
         self._log_policy(run, cal)
         self._finish(exp_id, key, run)
@@ -259,6 +304,7 @@ class Tracker:
                 "fallback": [(i, r.fallback) for i, r in enumerate(rows)],
                 "mean_return_over_grid": [(0, float(np.mean([r.mean_return for r in rows])))],
             },
+            self._job_run(key)[1],
         )
         if rows:
             returns = np.load(self.art.path(rows[0].returns_uri))["returns"]
@@ -304,3 +350,18 @@ class Tracker:
                 ["experiment_id", "job_key"],
             )
         return run
+
+
+def ui_links(tracking_uri: str, ui: str) -> list[tuple[str, str]]:
+    """(name, :func:`experiment_url`) of every experiment in a tracking store but MLflow's
+    empty ``Default``: what ``ccalib ui`` prints for the browser (none for a SQLite store
+    that does not exist yet: nothing is created here)."""
+    from mlflow.tracking import MlflowClient
+    from sqlalchemy.engine import make_url
+
+    if tracking_uri.startswith("sqlite"):
+        db = make_url(tracking_uri).database
+        if not db or not Path(db).exists():
+            return []
+    exps = MlflowClient(tracking_uri=tracking_uri).search_experiments(order_by=["name ASC"])
+    return [(e.name, experiment_url(ui, e.experiment_id)) for e in exps if e.name != "Default"]

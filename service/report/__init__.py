@@ -3,7 +3,8 @@
 - :mod:`service.report.data`: :class:`ExperimentReport` and :func:`build_report` (numbers only)
 - :mod:`service.report.markdown`: report.md and comparison.md text, :func:`fmt_ratio`
 - :mod:`service.report.figures`: the PNG + SVG figures
-- :mod:`service.report.files`: the report folder (CSV, figures, report.md), comparisons
+- :mod:`service.report.html`: report.html, the Markdown as one page with the figures inlined
+- :mod:`service.report.files`: the report folder (CSV, figures, report.md/.html), comparisons
 - :mod:`service.report.record`: the ``reports`` row; :func:`write_report` = folder + row
 
 MLflow logging is the caller's (``Tracker.log_report``). Note that ``service.report.figures``

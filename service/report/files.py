@@ -1,4 +1,5 @@
-"""Writing a report folder: CSV tables, figures and report.md (and a comparison's files).
+"""Writing a report folder: CSV tables, figures, report.md and report.html (the same report as
+one self-contained page, figures inlined, for MLflow's artifact viewer), and a comparison's files.
 
 Nothing here touches the database or MLflow: :mod:`service.report.record` records the
 ``reports`` row, and the caller logs the folder to MLflow (``Tracker.log_report``).
@@ -12,12 +13,13 @@ import pandas as pd
 
 from service.report.data import ExperimentReport, comparison_frame
 from service.report.figures import figures
+from service.report.html import html_page
 from service.report.markdown import comparison_markdown, markdown
 
 
 def write_folder(rep: ExperimentReport, reports_dir: Path) -> Path:
     """Write ``reports_dir/<experiment>/``: ratios, summary, agents and evaluations as CSV,
-    the figures as PNG + SVG, and report.md. Sets and returns ``rep.folder``."""
+    the figures as PNG + SVG, report.md and report.html. Sets and returns ``rep.folder``."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -28,7 +30,9 @@ def write_folder(rep: ExperimentReport, reports_dir: Path) -> Path:
     rep.agents.drop(columns=["agent_key"]).to_csv(folder / "agents.csv", index=False)
     rep.evaluations.to_csv(folder / "evaluations.csv", index=False)
     names = figures(rep, folder)
-    (folder / "report.md").write_text(markdown(rep, names))
+    text = markdown(rep, names)
+    (folder / "report.md").write_text(text)
+    (folder / "report.html").write_text(html_page(text, rep.name, folder))
     rep.folder = folder
     return folder
 

@@ -3,7 +3,9 @@ in CI) and a real MLflow store, in a temporary workspace."""
 
 from __future__ import annotations
 
+import json
 from collections.abc import Iterator
+from datetime import datetime, timedelta
 from pathlib import Path
 from typing import Any
 
@@ -77,6 +79,9 @@ def test_tiny_experiment_end_to_end(first_run: dict[str, Any], tmp_path: Path) -
     )
     for r in runs:
         assert jobs[r.data.tags["ccalib.job_key"]].kind == r.data.tags["ccalib.kind"]
+    assert_runs_span_their_jobs(runs, jobs)
+    # the training-runs kind, not GenAI (the UI test checks the page a browser shows)
+    assert exp.tags["mlflow.experimentKind"] == "custom_model_development"
     agent_run = by_kind["train"][0]
     assert "nominal_return" in agent_run.data.metrics
     assert agent_run.data.params["hp.learning_rate"] == "0.0003"
@@ -91,6 +96,11 @@ def test_tiny_experiment_end_to_end(first_run: dict[str, Any], tmp_path: Path) -
     local = client.download_artifacts(cal_run.info.run_id, "policy", str(tmp_path))
     assert not list(Path(local).rglob("*.pkl"))  # saved as model code, not a pickled object
     policy = mlflow.pyfunc.load_model(local)
+    # an explicit signature and an input example, listed as a logged model of the run
+    assert policy.metadata.signature.inputs.to_dict()[0]["tensor-spec"]["shape"] == (-1, 4)
+    assert policy.input_example.shape == (4, 4)
+    history = json.loads(cal_run.data.tags["mlflow.log-model.history"])
+    assert [(m["artifact_path"], m["run_id"]) for m in history] == [("policy", cal_run.info.run_id)]
     cal_job = jobs[cal_run.data.tags["ccalib.job_key"]]
     agent_job = jobs[cal_job.payload["agent"]]
     art = ws.artefacts()
@@ -138,6 +148,7 @@ def test_tiny_experiment_end_to_end(first_run: dict[str, Any], tmp_path: Path) -
         assert (folder / name).stat().st_size > 0
     text = (folder / "report.md").read_text()
     assert "cc-disc" in text
+    assert_report_html(folder)
     # the raw mean returns behind the ratios: one row per shift value, mean over kept seeds
     ev = rep.evaluations
     want = ev[(ev["method"] == "uncalibrated") & (ev["shift_value"] == 0.5)]["mean_return"].mean()
@@ -152,7 +163,39 @@ def test_tiny_experiment_end_to_end(first_run: dict[str, Any], tmp_path: Path) -
         headline["dqn/cc-disc"]["iqm"]
     )
     logged = {a.path for a in client.list_artifacts(reports[0].info.run_id, "report")}
-    assert {"report/report.md", "report/ratios.csv", "report/ratio-dqn.png"} <= logged
+    assert {"report/report.md", "report/report.html", "report/ratio-dqn.png"} <= logged
+
+
+def assert_runs_span_their_jobs(runs: list[Any], jobs: dict[str, Job]) -> None:
+    """Each job's run starts and ends when its job did (ms since the epoch of the naive UTC
+    ``jobs`` times), and names the Ray node and worker process that ran it."""
+    epoch = datetime(1970, 1, 1)
+    for r in runs:
+        job = jobs[r.data.tags["ccalib.job_key"]]
+        assert job.started_at is not None and job.finished_at is not None
+        assert r.info.start_time == (job.started_at - epoch) // timedelta(milliseconds=1)
+        assert r.info.end_time == (job.finished_at - epoch) // timedelta(milliseconds=1)
+        assert r.info.end_time - r.info.start_time == pytest.approx(job.duration_s * 1000, abs=1)
+        assert r.data.tags["ccalib.ray_node_id"] == job.node_id and job.node_id
+        assert r.data.tags["ccalib.worker_pid"] == str(job.worker_pid) and job.worker_pid
+    train = [r for r in runs if r.data.tags["ccalib.kind"] == "train"]
+    assert all(r.info.end_time - r.info.start_time > 1000 for r in train)  # training, not logging
+
+
+def assert_report_html(folder: Path) -> None:
+    """report.html: the report's headings and tables rendered, every PNG figure inlined."""
+    import base64
+    import re
+
+    page = (folder / "report.html").read_text()
+    assert page.startswith("<!DOCTYPE html>") and "<h2>Headline" in page
+    tables = sum(line.startswith("|---") for line in (folder / "report.md").read_text().split("\n"))
+    assert page.count("<table>") == tables > 0
+    assert "<td>cc-disc</td>" in page and "|---|" not in page
+    inlined = re.findall(r'<img src="data:image/png;base64,([^"]+)" alt="([^"]+)"', page)
+    assert sorted(alt for _, alt in inlined) == sorted(p.stem for p in folder.glob("*.png"))
+    for data, alt in inlined:
+        assert base64.b64decode(data) == (folder / f"{alt}.png").read_bytes()
 
 
 def test_report_cli_compares_experiments_and_rejects_unknown_names(
@@ -216,3 +259,20 @@ def test_ccalib_ui_serves_the_store_on_loopback_and_stops_with_sigterm(
     time.sleep(1)
     with socket.socket() as s:  # the server it started is gone too: the port is free again
         assert s.connect_ex(("127.0.0.1", port)) != 0
+
+
+def test_policy_model_class_gives_mlflow_no_type_hint_warning() -> None:
+    """MLflow checks a PythonModel's ``predict`` type hints when the class is defined: the
+    policy's are ones it accepts, so importing it (as ``ccalib run`` does) warns nothing."""
+    import subprocess
+    import sys
+
+    code = (
+        "import warnings\n"
+        "with warnings.catch_warnings(record=True) as caught:\n"
+        "    warnings.simplefilter('always')\n"
+        "    import service.pyfunc\n"
+        "print([str(w.message) for w in caught if issubclass(w.category, UserWarning)])\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip().splitlines()[-1] == "[]", out.stdout

@@ -36,7 +36,8 @@ def test_a_report_before_any_job_ran_says_there_are_no_ratios(tmp_path: Path) ->
         folder = write_report(store, rep, ws.reports)
         assert rep.folder == folder
         names = {p.name for p in folder.iterdir()}
-        assert names == {"report.md", "ratios.csv", "summary.csv", "agents.csv", "evaluations.csv"}
+        assert names == {"report.md", "report.html", "ratios.csv", "summary.csv", "agents.csv",
+                         "evaluations.csv"}  # fmt: skip
         text = (folder / "report.md").read_text()
         assert "seeds kept 0 of 0" in text and "No improvement ratios yet" in text
         assert "## Headline" not in text
