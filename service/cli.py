@@ -11,14 +11,12 @@ import signal
 import subprocess
 import sys
 import time
-from enum import StrEnum
 from pathlib import Path
 from typing import Annotated
 
 import typer
-from rich.table import Table
 
-from service.console import closing_lines, err, out
+from service.console import Format, closing_lines, comparison_table, emit, err, out, print_report
 from service.logs import routed_output
 from service.spec import SpecError, load_spec
 
@@ -128,46 +126,6 @@ def _write_report(ws, rep, reports_dir: Path) -> Path:  # noqa: ANN001
     folder = write_report(ws.store(), rep, reports_dir)
     ws.tracker().log_report(rep.experiment_id, rep.spec, rep.headline(), folder)
     return folder
-
-
-def print_report(rep) -> None:  # noqa: ANN001
-    if not rep.has_ratios:
-        out.print(f"{rep.name}: no improvement ratios yet (no calibrated evaluation is done)",
-                  markup=False)  # fmt: skip
-        _print_kept(rep)
-        return
-    table = Table(title=f"{rep.name}: IQM improvement ratio over seeds ({rep.spec.env})")
-    for col in ("algo", "method", rep.spec.shift_param(), "IQM ratio", "95 % CI", "seeds"):
-        table.add_column(col, justify="right")
-    for r in rep.summary.itertuples():
-        where = "mean over grid" if r.scope == "overall" else f"{r.shift_value:g}"
-        style = "bold" if r.scope == "overall" else None
-        table.add_row(
-            r.algo,
-            r.method,
-            where,
-            f"{r.iqm:.3f}",
-            f"{r.ci_lo:.3f} – {r.ci_hi:.3f}",
-            str(r.n_seeds),
-            style=style,
-        )
-    out.print(table)
-    _print_kept(rep)
-
-
-def _print_kept(rep) -> None:  # noqa: ANN001
-    kept = rep.kept_agents()
-    out.print(f"seeds kept: {len(kept)} of {len(rep.agents)} ({', '.join(map(str, kept['seed']))})")
-
-
-def comparison_table(df) -> Table:  # noqa: ANN001
-    table = Table(title="headline IQM improvement ratio, side by side")
-    for col in ("experiment", "env", "physics", "algo", "method", "IQM ratio", "95 % CI", "seeds"):
-        table.add_column(col, justify="right")
-    for r in df.itertuples():
-        table.add_row(r.experiment, r.env, r.physics, r.algo, r.method, f"{r.iqm:.3f}",
-                      f"{r.ci_lo:.3f} – {r.ci_hi:.3f}", str(r.n_seeds))  # fmt: skip
-    return table
 
 
 @app.command()
@@ -318,27 +276,6 @@ def report(
             out.print(f"comparison: {path}", markup=False)
 
 
-class Format(StrEnum):
-    table = "table"
-    csv = "csv"
-    json = "json"
-
-
-def _emit(df, fmt: Format, title: str | None) -> None:  # noqa: ANN001
-    """A DataFrame on stdout as a table, CSV or JSON records."""
-    if fmt is Format.csv:
-        sys.stdout.write(df.to_csv(index=False))
-    elif fmt is Format.json:
-        sys.stdout.write(df.to_json(orient="records") + "\n")
-    else:
-        table = Table(title=title)
-        for col in df.columns:
-            table.add_column(str(col))
-        for row in df.itertuples(index=False):
-            table.add_row(*[f"{v:.4g}" if isinstance(v, float) else str(v) for v in row])
-        out.print(table)
-
-
 @app.command()
 def ratios(
     experiment: str,
@@ -352,7 +289,7 @@ def ratios(
     with _workspace(workspace, db, None) as ws:
         store = ws.store()
         exp = _experiment_or_exit(store, experiment, ws.db_url)
-        _emit(ratios_frame(store, exp.id), fmt, f"{experiment}: per-seed improvement ratios")
+        emit(ratios_frame(store, exp.id), fmt, f"{experiment}: per-seed improvement ratios")
 
 
 @app.command()
@@ -370,7 +307,7 @@ def query(
         df = run_query(ws.db_url, sql)
     except ReadOnlyError as exc:
         raise _fail(str(exc), 2) from None
-    _emit(df, fmt, None)
+    emit(df, fmt, None)
 
 
 @app.command()
