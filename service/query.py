@@ -1,17 +1,69 @@
 """Read-only access to the results database: ``ccalib query`` and a pandas helper.
 
-The connection itself is read-only (SQLite ``mode=ro``; PostgreSQL
-``default_transaction_read_only``), so a write statement is refused by the database and the
-data is untouched — not merely filtered by a keyword check.
+No text given to :func:`run_query` can write, on either backend (docs/store.md#querying). The
+guard is layered, and the database itself enforces every layer that matters:
+
+* one statement only: PostgreSQL gets the statement through the extended protocol (a
+  server-side prepared statement, which the server refuses to build from several statements),
+  SQLite through ``sqlite3``'s ``execute`` (which refuses a second statement);
+* the statement must be a query (``SELECT``, ``WITH``, ``VALUES``, ``TABLE``, ``EXPLAIN``), so
+  it can't be transaction control (``COMMIT``, ``SET TRANSACTION``), ``PRAGMA``, ``ATTACH``,
+  ``VACUUM``, ``COPY``, ``DO`` or DDL;
+* PostgreSQL: ccalib opens the transaction ``READ ONLY`` and takes its snapshot before the
+  user's statement runs (after which the server refuses to make it read-write), switches to a
+  role that holds only ``SELECT`` where the connecting user may create one, and refuses the
+  built-in functions that act outside the transaction (``set_config``, ``pg_terminate_backend``,
+  large objects, advisory locks, dynamic SQL such as ``query_to_xml``);
+* SQLite: the file is opened ``mode=ro``, ``PRAGMA query_only=ON`` is set, and an authorizer
+  lets the statement only read (no ``ATTACH``, temporary tables, writes or transaction control).
 """
 
 from __future__ import annotations
 
+import contextlib
+import re
+import sqlite3
+from typing import Any
+
 import pandas as pd
-from sqlalchemy import text
-from sqlalchemy.exc import DBAPIError, OperationalError, ProgrammingError
+import psycopg
+from psycopg import sql as pgsql
+from psycopg.pq import TransactionStatus
 
 from service.store import make_engine
+
+READER_ROLE = "ccalib_query_reader"
+"""The NOLOGIN role, holding only ``SELECT``, that PostgreSQL queries run as where possible."""
+
+_QUERY_KEYWORDS = {
+    "postgresql": frozenset({"select", "with", "values", "table", "explain"}),
+    "sqlite": frozenset({"select", "with", "values", "explain"}),
+}
+
+# PostgreSQL built-ins with effects outside a read-only transaction, or that run SQL text
+# (which would escape the keyword check): refused wherever their name appears.
+_PG_DENIED_NAMES = frozenset(
+    {
+        "set_config", "pg_terminate_backend", "pg_cancel_backend", "pg_reload_conf",
+        "pg_rotate_logfile", "pg_promote", "pg_switch_wal", "pg_create_restore_point",
+        "pg_backup_start", "pg_backup_stop", "pg_start_backup", "pg_stop_backup",
+        "pg_log_backend_memory_contexts", "pg_notify", "pg_wal_replay_pause",
+        "pg_wal_replay_resume", "pg_import_system_collations", "ts_stat", "cursor_to_xml",
+        "cursor_to_xmlschema", "lo_import", "lo_export", "lo_create", "lo_creat", "lo_unlink",
+        "lo_from_bytea", "lo_put", "lo_open", "lo_close", "lowrite", "lo_truncate",
+        "lo_truncate64", "lo_lseek", "lo_lseek64",
+    }
+)  # fmt: skip
+_PG_DENIED_PREFIXES = (
+    "pg_advisory", "pg_try_advisory", "pg_stat_reset", "pg_replication_origin", "pg_file_",
+    "pg_logical_", "pg_create_", "pg_drop_replication", "pg_copy_", "dblink", "query_to_xml",
+)  # fmt: skip
+_PG_WORD = re.compile(r"[a-z_][a-z0-9_$]*")
+_PG_UNICODE_ESCAPE = re.compile(r"\bu&['\"]", re.IGNORECASE)
+
+# SQLite authorizer: the only actions a query needs.
+_SQLITE_ALLOWED = frozenset({sqlite3.SQLITE_SELECT, sqlite3.SQLITE_READ, sqlite3.SQLITE_RECURSIVE})
+_SQLITE_DENIED_FUNCTIONS = frozenset({"load_extension", "fts3_tokenizer"})
 
 
 class ReadOnlyError(ValueError):
@@ -24,18 +76,15 @@ def run_query(db_url: str, sql: str) -> pd.DataFrame:
         engine = make_engine(db_url, readonly=True)
     except FileNotFoundError as exc:
         raise ReadOnlyError(str(exc)) from None
+    backend = engine.url.get_backend_name()
+    _check_is_query(sql, backend)
     try:
-        with engine.connect() as conn:
-            result = conn.execute(text(sql))
-            if not result.returns_rows:
-                conn.rollback()
-                return pd.DataFrame()
-            df = pd.DataFrame(result.fetchall(), columns=list(result.keys()))
-            conn.rollback()
-            return df
-    except (OperationalError, ProgrammingError, DBAPIError) as exc:
-        reason = str(exc.orig) if getattr(exc, "orig", None) is not None else str(exc)
-        raise ReadOnlyError(f"query refused: {reason}") from None
+        if backend == "sqlite":
+            return _run_sqlite(engine, sql)
+        if backend == "postgresql":
+            return _run_postgres(engine, db_url, sql)
+        raise ReadOnlyError(f"query refused: read-only queries support SQLite and PostgreSQL, "
+                            f"not {backend}")  # fmt: skip
     finally:
         engine.dispose()
 
@@ -43,3 +92,201 @@ def run_query(db_url: str, sql: str) -> pd.DataFrame:
 def read_table(db_url: str, sql: str) -> pd.DataFrame:
     """The Python helper: ``read_table(url, "SELECT * FROM ratios")`` -> DataFrame."""
     return run_query(db_url, sql)
+
+
+def _refused(reason: object) -> ReadOnlyError:
+    return ReadOnlyError(f"query refused: {reason}")
+
+
+# --- the statement kind ----------------------------------------------------------------------
+
+
+def _skip_comment(sql: str, i: int, nested: bool) -> int:
+    """The index after the comment starting at ``sql[i]`` (``i`` itself if there is none)."""
+    if sql.startswith("--", i):
+        end = sql.find("\n", i)
+        return len(sql) if end < 0 else end + 1
+    if not sql.startswith("/*", i):
+        return i
+    depth, j = 1, i + 2
+    while j < len(sql) and depth:
+        if sql.startswith("*/", j):
+            depth, j = depth - 1, j + 2
+        elif nested and sql.startswith("/*", j):
+            depth, j = depth + 1, j + 2
+        else:
+            j += 1
+    if depth:
+        raise _refused("unterminated comment")
+    return j
+
+
+def first_keyword(sql: str, backend: str) -> str:
+    """The statement's first keyword, lower-case, past comments, blanks and opening brackets
+    (PostgreSQL's block comments nest, SQLite's don't); ``""`` for none."""
+    i, nested = 0, backend == "postgresql"
+    while i < len(sql):
+        if sql[i].isspace() or sql[i] == "(":
+            i += 1
+            continue
+        j = _skip_comment(sql, i, nested)
+        if j == i:
+            break
+        i = j
+    match = re.match(r"[A-Za-z]+", sql[i:])
+    return match.group(0).lower() if match else ""
+
+
+def _check_is_query(sql: str, backend: str) -> None:
+    """Refuse anything but a query; on PostgreSQL also the side-effecting built-ins."""
+    keyword = first_keyword(sql, backend)
+    allowed = _QUERY_KEYWORDS.get(backend, frozenset())
+    if keyword not in allowed:
+        what = f"{keyword.upper()} statements" if keyword else "an empty statement"
+        raise _refused(f"{what} are not allowed: only {', '.join(sorted(k.upper() for k in allowed))}"
+                       " queries")  # fmt: skip
+    if backend != "postgresql":
+        return
+    if _PG_UNICODE_ESCAPE.search(sql):
+        raise _refused("U& escaped identifiers and strings are not allowed")
+    for word in _PG_WORD.findall(sql.lower()):
+        if word in _PG_DENIED_NAMES or word.startswith(_PG_DENIED_PREFIXES):
+            raise _refused(f"{word}() acts outside a read-only transaction")
+
+
+def _frame(cursor: Any) -> pd.DataFrame:
+    if cursor.description is None:
+        return pd.DataFrame()
+    columns = [d[0] for d in cursor.description]
+    return pd.DataFrame(cursor.fetchall(), columns=columns)
+
+
+# --- SQLite ----------------------------------------------------------------------------------
+
+
+def _sqlite_authorizer(action: int, arg1: str | None, *_: Any) -> int:
+    """Allow reading only: no ATTACH, PRAGMA, temporary tables, writes or transaction control."""
+    if action in _SQLITE_ALLOWED:
+        return sqlite3.SQLITE_OK
+    if action == sqlite3.SQLITE_FUNCTION and (arg1 or "").lower() not in _SQLITE_DENIED_FUNCTIONS:
+        return sqlite3.SQLITE_OK
+    return sqlite3.SQLITE_DENY
+
+
+def _run_sqlite(engine: Any, sql: str) -> pd.DataFrame:
+    """The statement on a ``mode=ro`` connection with ``query_only`` and the authorizer."""
+    raw = engine.raw_connection()
+    conn: sqlite3.Connection = raw.driver_connection
+    try:
+        conn.execute("PRAGMA query_only=ON")
+        conn.set_authorizer(_sqlite_authorizer)
+        try:
+            cursor = conn.execute(sql)  # refuses a second statement
+            df = _frame(cursor)
+        except (sqlite3.Error, sqlite3.Warning) as exc:
+            raise _refused(exc) from None
+        if conn.in_transaction:
+            raise _refused("the statement opened a transaction")
+        return df
+    finally:
+        conn.set_authorizer(None)
+        raw.invalidate()  # never back to the pool
+
+
+# --- PostgreSQL ------------------------------------------------------------------------------
+
+
+def ensure_reader_role(db_url: str) -> bool:
+    """Create (if the connecting user may) :data:`READER_ROLE`, grant it ``SELECT`` on the
+    current schema's tables and make the user a member; ``False`` when it can't be used.
+
+    Optional defence in depth: a user who can't create roles still gets the read-only guard.
+    Runs on its own short autocommit connection, never the query's.
+    """
+    engine = make_engine(db_url)
+    raw = engine.raw_connection()
+    conn: psycopg.Connection[Any] = raw.driver_connection
+    role = pgsql.Identifier(READER_ROLE)
+    try:
+        conn.rollback()
+        conn.autocommit = True
+        conn.execute("SET lock_timeout = '2s'")
+        me = conn.execute(
+            "SELECT rolsuper, rolcreaterole, current_schema() FROM pg_roles"
+            " WHERE rolname = current_user"
+        ).fetchone()
+        exists = conn.execute("SELECT 1 FROM pg_roles WHERE rolname = %s", [READER_ROLE])
+        if exists.fetchone() is None:
+            if me is None or not (me[0] or me[1]):
+                return False
+            _try(conn, pgsql.SQL("CREATE ROLE {} NOLOGIN").format(role))
+        schema = pgsql.Identifier(me[2] if me and me[2] else "public")
+        for stmt in (
+            pgsql.SQL("GRANT USAGE ON SCHEMA {} TO {}").format(schema, role),
+            pgsql.SQL("GRANT SELECT ON ALL TABLES IN SCHEMA {} TO {}").format(schema, role),
+            pgsql.SQL("GRANT {} TO CURRENT_USER").format(role),
+        ):
+            _try(conn, stmt)
+        return True
+    except psycopg.Error:
+        return False
+    finally:
+        raw.invalidate()
+        engine.dispose()
+
+
+def _try(conn: psycopg.Connection[Any], stmt: pgsql.Composable) -> None:
+    """Run ``stmt``, ignoring refusals (a concurrent creation, grants the user can't give)."""
+    with contextlib.suppress(psycopg.Error):
+        conn.execute(stmt)
+
+
+def _run_postgres(engine: Any, db_url: str, sql: str) -> pd.DataFrame:
+    """The statement in a read-only transaction ccalib opened, as the reader role if it can."""
+    use_role = ensure_reader_role(db_url)
+    raw = engine.raw_connection()
+    conn: psycopg.Connection[Any] = raw.driver_connection
+    try:
+        try:
+            conn.rollback()
+            conn.autocommit = False
+            conn.read_only = True  # psycopg opens the transaction with BEGIN READ ONLY
+            conn.execute("SET TRANSACTION READ ONLY")
+            if use_role:
+                _set_reader_role(conn)
+            conn.execute("SET LOCAL ccalib.query_guard = 'on'")  # gone if the transaction ends
+            conn.execute("SELECT 1")  # the snapshot: now the server refuses READ WRITE
+            conn.prepare_threshold = 0
+            cursor = conn.cursor()
+            cursor.execute(sql, prepare=True)  # extended protocol: one statement only
+            df = _frame(cursor)
+        except psycopg.Error as exc:
+            raise _refused(_pg_reason(exc)) from None
+        if not _still_guarded(conn):
+            raise _refused("the statement ended ccalib's read-only transaction")
+        conn.rollback()
+        return df
+    finally:
+        raw.invalidate()  # its session settings never reach another query
+
+
+def _still_guarded(conn: psycopg.Connection[Any]) -> bool:
+    """Whether the statement left ccalib's transaction open (no ``COMMIT AND CHAIN``)."""
+    if conn.info.transaction_status != TransactionStatus.INTRANS:
+        return False
+    try:
+        row = conn.execute("SELECT current_setting('ccalib.query_guard', true)").fetchone()
+    except psycopg.Error:
+        return False
+    return row is not None and row[0] == "on"
+
+
+def _set_reader_role(conn: psycopg.Connection[Any]) -> None:
+    """``SET LOCAL ROLE`` to the reader role, unless the user isn't allowed (then no change)."""
+    with contextlib.suppress(psycopg.Error), conn.transaction():  # a savepoint
+        conn.execute(pgsql.SQL("SET LOCAL ROLE {}").format(pgsql.Identifier(READER_ROLE)))
+
+
+def _pg_reason(exc: psycopg.Error) -> str:
+    diag = exc.diag
+    return diag.message_primary or str(exc).strip()
