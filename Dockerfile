@@ -15,11 +15,14 @@ RUN apt-get update \
  && rm -rf /var/lib/apt/lists/*
 
 WORKDIR /opt/ccalib
+# every dependency at the version of requirements.lock (pip constraints: the lock pins, the
+# pyproject ranges decide what is installed), so every node computes with the same libraries
+COPY requirements.lock ./
 # torch first, so its build is chosen here: pass --build-arg TORCH_PIP_ARGS="--index-url URL"
 # with PyTorch's wheel index of the build you want (its CPU-only index gives a small image)
 ARG TORCH_SPEC=torch==2.13.0
 ARG TORCH_PIP_ARGS=""
-RUN pip install $TORCH_PIP_ARGS "$TORCH_SPEC"
+RUN pip install -c requirements.lock $TORCH_PIP_ARGS "$TORCH_SPEC"
 
 COPY pyproject.toml README.md alembic.ini ./
 COPY ccalib ./ccalib
@@ -27,7 +30,7 @@ COPY workers ./workers
 COPY service ./service
 COPY migrations ./migrations
 COPY experiments ./experiments
-RUN pip install -e .
+RUN pip install -c requirements.lock -e .
 
 # Ray's ports: GCS 6379, dashboard / job submission 8265, client 10001
 EXPOSE 6379 8265 10001

@@ -7,17 +7,21 @@ BIN    := $(VENV)/bin
 TORCH_SPEC  ?= torch==2.13.0
 TORCH_INDEX ?=
 SPEC ?= experiments/quickstart.yaml
+# pinned versions of every dependency (pip constraints); `make install LOCK=` resolves the
+# pyproject ranges afresh instead (e.g. with another TORCH_SPEC version)
+LOCK ?= requirements.lock
+CONSTRAINTS := $(if $(LOCK),-c $(LOCK))
 STAMP := $(VENV)/.installed
 
 .PHONY: run test test-all lint format typecheck bench install clean
 
 install: $(STAMP)
 
-$(STAMP): pyproject.toml
+$(STAMP): pyproject.toml $(LOCK)
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
-	$(BIN)/pip install --quiet $(TORCH_INDEX) "$(TORCH_SPEC)"
-	$(BIN)/pip install --quiet -e ".[dev]"
+	$(BIN)/pip install --quiet $(CONSTRAINTS) $(TORCH_INDEX) "$(TORCH_SPEC)"
+	$(BIN)/pip install --quiet $(CONSTRAINTS) -e ".[dev]"
 	touch $(STAMP)
 
 run: $(STAMP)

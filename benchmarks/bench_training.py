@@ -13,7 +13,15 @@ short budget (5,000 env steps, ``--quick`` 2,000), one torch thread, CPU. Report
   with ``T`` the preset's total timesteps (rounded up to whole rollouts, as SB3 does) and
   ``U`` its number of gradient steps from SB3's schedule; then 25 seeds on 2 cores.
 
-    .venv/bin/python -m benchmarks.bench_training [--quick]
+The cost of ``agents.determinism: portable`` (generic ATen kernels, MKL's COMPATIBLE branch,
+deterministic algorithms, in a fresh process; ``ccalib.agents.determinism``): DQN on
+CartPole-v1 trained alternately in this process (``machine``, the default) and in a portable
+child, ``--repeats`` times each; medians of the training wall time and of the per-step CPU
+costs, and their portable / machine ratio (the child's start-up, a few seconds per job, is
+not in the training time and is reported apart).
+
+    .venv/bin/python -m benchmarks.bench_training [--quick] [--repeats N] [--out PATH]
+        [--determinism-only]
 """
 
 from __future__ import annotations
@@ -168,17 +176,74 @@ def render(rows: list[dict[str, Any]], steps: int) -> str:
     return "\n".join(lines) + "\n"
 
 
+DETERMINISM_ENV, DETERMINISM_ALGO = "CartPole-v1", "dqn"
+
+
+def measure_determinism(steps: int, repeats: int) -> dict[str, dict[str, float]]:
+    """Median training time and per-step CPU costs of ``machine`` and ``portable`` training,
+    alternating the two ``repeats`` times; ``startup_s`` is the portable child's overhead."""
+    from ccalib.agents.determinism import run_portable
+
+    runs: dict[str, list[dict[str, Any]]] = {"machine": [], "portable": []}
+    startup: list[float] = []
+    for _ in range(repeats):
+        runs["machine"].append(measure(DETERMINISM_ENV, DETERMINISM_ALGO, steps))
+        start = time.perf_counter()
+        row = run_portable("benchmarks.bench_training:measure", DETERMINISM_ENV,
+                           DETERMINISM_ALGO, steps)  # fmt: skip
+        startup.append(time.perf_counter() - start - row["run_s"])
+        runs["portable"].append(row)
+    out = {
+        mode: {k: statistics.median(r[k] for r in rows) for k in ("run_s", "c_grad", "c_env_us")}
+        for mode, rows in runs.items()
+    }
+    out["portable"]["startup_s"] = statistics.median(startup)
+    return out
+
+
+def render_determinism(det: dict[str, dict[str, float]], steps: int, repeats: int) -> str:
+    """Markdown section: machine vs portable determinism, medians and ratios."""
+    m = det["machine"]
+    lines = [
+        "",
+        f"## Cost of `determinism: portable` ({DETERMINISM_ENV}, {DETERMINISM_ALGO}, "
+        f"{steps} env steps, median of {repeats} alternating runs)",
+        "",
+        "| determinism | training wall s | grad step ms (CPU) | rollout us/step (CPU) "
+        "| wall ratio | grad-step ratio |",
+        "|---|---:|---:|---:|---:|---:|",
+    ]
+    for mode, r in det.items():
+        lines.append(
+            f"| {mode} | {r['run_s']:.2f} | {r['c_grad'] * 1e3:.3f} | {r['c_env_us']:,.0f} | "
+            f"{r['run_s'] / m['run_s']:.2f}x | {r['c_grad'] / m['c_grad']:.2f}x |"
+        )
+    lines.append(
+        f"\nPortable jobs also start a fresh Python process: {det['portable']['startup_s']:.1f} s "
+        "median per job here (imports), outside the training time above."
+    )
+    return "\n".join(lines) + "\n"
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="2,000-step runs instead of 5,000")
+    parser.add_argument("--repeats", type=int, default=None,
+                        help="runs per determinism mode (default 3, --quick 2)")  # fmt: skip
+    parser.add_argument("--out", type=Path, default=RESULTS, help=f"report file ({RESULTS})")
+    parser.add_argument("--determinism-only", action="store_true",
+                        help="only the machine vs portable comparison")  # fmt: skip
     args = parser.parse_args()
     steps = 2_000 if args.quick else 5_000
+    repeats = args.repeats or (2 if args.quick else 3)
     torch.set_num_threads(1)
-    rows = [measure(env, algo, steps) for env in ENVS for algo in ALGOS]
-    report = render(rows, steps)
+    rows = [] if args.determinism_only else [measure(e, a, steps) for e in ENVS for a in ALGOS]
+    report = (render(rows, steps) if rows else "") + render_determinism(
+        measure_determinism(steps, repeats), steps, repeats
+    )
     print(report)
-    RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    RESULTS.write_text(report)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(report)
 
 
 if __name__ == "__main__":

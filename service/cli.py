@@ -11,6 +11,8 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Annotated
 
@@ -66,6 +68,28 @@ RayAddress = Annotated[
 def _fail(message: str, code: int) -> typer.Exit:
     err.print(message, markup=False, highlight=False)
     return typer.Exit(code)
+
+
+@contextmanager
+def _exit_if_database_away(name: str) -> Iterator[None]:
+    """Exit 1 with a clear message, not a traceback, when the results database stays away
+    (docs/architecture.md#when-the-database-goes-away); finished jobs are kept."""
+    from service.retry import DatabaseUnavailable, is_transient, summary
+
+    try:
+        yield
+    except Exception as exc:
+        if isinstance(exc, DatabaseUnavailable):
+            why = str(exc)
+        elif is_transient(exc):
+            why = f"the results database is unreachable: {summary(exc)}"
+        else:
+            raise
+        raise _fail(
+            f"error: {why}\nexperiment {name!r} stopped; every job recorded so far is kept: "
+            f"run `ccalib resume {name}` once the database is back",
+            1,
+        ) from None
 
 
 def _workspace(workspace: Path | None, db: str | None, mlflow: str | None):  # noqa: ANN202
@@ -140,7 +164,7 @@ def run(
 ) -> None:
     """Run an experiment (finished jobs are reused), then print its report."""
     spec = _spec_or_exit(spec_path)  # validated before anything is written
-    with _workspace(workspace, db, mlflow) as ws:
+    with _exit_if_database_away(spec.name), _workspace(workspace, db, mlflow) as ws:
         code = _execute(spec, ws, ray_address, num_cpus, progress)
     raise typer.Exit(code)
 
@@ -217,7 +241,7 @@ def resume(
     """Continue an experiment from the database: finished jobs are never redone."""
     from service.spec import ExperimentSpec
 
-    with _workspace(workspace, db, mlflow) as ws:
+    with _exit_if_database_away(experiment), _workspace(workspace, db, mlflow) as ws:
         store = ws.store()
         exp = _experiment_or_exit(store, experiment, ws.db_url)
         if retry_failed:

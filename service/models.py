@@ -93,6 +93,9 @@ class Agent(Base):
     nominal_episodes: Mapped[int] = mapped_column(Integer)
     train_seconds: Mapped[float] = mapped_column(Float)
     model_uri: Mapped[str] = mapped_column(Text)
+    # the training process's versions, CPU kernels and CPU (ccalib.agents.environment);
+    # NULL for agents recorded before revision 0005
+    environment: Mapped[dict | None] = mapped_column(JSON, nullable=True)
 
 
 class Calibrator(Base):

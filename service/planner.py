@@ -19,6 +19,11 @@ def calibrator_params(method: Any) -> dict[str, Any]:
     return dict(method.calibrator_params())
 
 
+def _determinism(mode: str) -> dict[str, str]:
+    """The train payload's ``determinism`` entry: present only when not ``machine``."""
+    return {} if mode == "machine" else {"determinism": mode}
+
+
 def plan(spec: ExperimentSpec) -> list[PlannedJob]:
     """All jobs of an experiment, parents before children."""
     from ccalib.agents import resolve_hparams
@@ -40,6 +45,8 @@ def plan(spec: ExperimentSpec) -> list[PlannedJob]:
                     "seed": seed,
                     "hparams": hparams,
                     "nominal_episodes": spec.agents.nominal_episodes,
+                    # only when portable, so machine-determinism keys stay as they were
+                    **_determinism(spec.agents.determinism),
                 },
             )
             jobs.append(train)

@@ -65,12 +65,12 @@ def agents_frame(store: Store, experiment_id: int, threshold: float) -> pd.DataF
                 "kept": a.nominal_return >= threshold,
                 "train_seconds": a.train_seconds,
                 "agent_key": a.job_key,
+                "environment": a.environment,  # a dict, None for agents recorded before 0005
             }
             for a in rows
         ]
-    return pd.DataFrame(
-        data, columns=["algo", "seed", "nominal_return", "kept", "train_seconds", "agent_key"]
-    )
+    columns = ["algo", "seed", "nominal_return", "kept", "train_seconds", "agent_key"]
+    return pd.DataFrame(data, columns=[*columns, "environment"])
 
 
 def evaluations_frame(store: Store, experiment_id: int) -> pd.DataFrame:

@@ -3,7 +3,9 @@
 A job's result rows and its ``done`` status are committed together, so a result is recorded
 exactly once: a driver killed before the commit leaves the job to be redone, one killed after
 leaves it done. Artefact files are written (atomically) before the commit and are
-content-keyed, so a redone job overwrites them with identical bytes.
+content-keyed, so a redone job overwrites them with identical bytes. The same makes a recorder
+safe to re-run after the database went away mid-call (service.retry): a job already done, or
+no longer running under the driver's lease (``owner``), is refused.
 """
 
 from __future__ import annotations
@@ -22,9 +24,11 @@ from service.store import DONE, RUNNING, Store, upsert, utcnow
 from workers.tasks import arrays_to_npz
 
 
-def _finish(s: Any, key: str, result: dict[str, Any]) -> bool:
+def _finish(s: Any, key: str, result: dict[str, Any], owner: str | None = None) -> bool:
+    """Mark the job done in session ``s``; False (nothing changed) unless it is running, and,
+    with ``owner``, running under that driver's lease (not released and claimed again)."""
     job = s.get(Job, key)
-    if job is None or job.status != RUNNING:
+    if job is None or job.status != RUNNING or (owner is not None and job.lease_owner != owner):
         return False  # already recorded (or released): never record twice
     job.node_id, job.worker_pid = result.get("_node_id"), result.get("_worker_pid")
     now = utcnow()
@@ -34,12 +38,14 @@ def _finish(s: Any, key: str, result: dict[str, Any]) -> bool:
     return True
 
 
-def record_train(store: Store, art: ArtefactStore, job: Job, result: dict[str, Any]) -> bool:
+def record_train(
+    store: Store, art: ArtefactStore, job: Job, result: dict[str, Any], owner: str | None = None
+) -> bool:
     p = job.payload
     path = art.write(f"models/{job.key}.zip", result["model"])
     art.write(f"models/{job.key}.curve.json", json.dumps(result.get("curve", {})).encode())
     with store.session() as s:
-        if not _finish(s, job.key, result):
+        if not _finish(s, job.key, result, owner):
             return False
         upsert(
             s,
@@ -56,6 +62,7 @@ def record_train(store: Store, art: ArtefactStore, job: Job, result: dict[str, A
                     "nominal_episodes": p["nominal_episodes"],
                     "train_seconds": result["train_seconds"],
                     "model_uri": art.rel(path),
+                    "environment": result.get("environment"),  # None from older workers
                 }
             ],
             ["job_key"],
@@ -63,13 +70,15 @@ def record_train(store: Store, art: ArtefactStore, job: Job, result: dict[str, A
     return True
 
 
-def record_calibrate(store: Store, art: ArtefactStore, job: Job, result: dict[str, Any]) -> bool:
+def record_calibrate(
+    store: Store, art: ArtefactStore, job: Job, result: dict[str, Any], owner: str | None = None
+) -> bool:
     p = job.payload
     path = art.write_dir(f"calibrators/{job.key}", result["files"])
     if "coverage" in result:
         art.write(f"coverage/{job.key}.npz", arrays_to_npz(result["coverage"]))
     with store.session() as s:
-        if not _finish(s, job.key, result):
+        if not _finish(s, job.key, result, owner):
             return False
         upsert(
             s,
@@ -91,7 +100,9 @@ def record_calibrate(store: Store, art: ArtefactStore, job: Job, result: dict[st
     return True
 
 
-def record_evaluate(store: Store, art: ArtefactStore, job: Job, result: dict[str, Any]) -> bool:
+def record_evaluate(
+    store: Store, art: ArtefactStore, job: Job, result: dict[str, Any], owner: str | None = None
+) -> bool:
     p = job.payload
     path = art.write(f"returns/{job.key}.npz", arrays_to_npz(result))
     returns = np.asarray(result["returns"], dtype=float)
@@ -112,7 +123,7 @@ def record_evaluate(store: Store, art: ArtefactStore, job: Job, result: dict[str
         for i, v in enumerate(p["values"])
     ]
     with store.session() as s:
-        if not _finish(s, job.key, result):
+        if not _finish(s, job.key, result, owner):
             return False
         upsert(s, Evaluation, rows, ["job_key", "shift_value"])
     return True

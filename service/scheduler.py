@@ -8,6 +8,7 @@ stream back with ``ray.wait`` and are recorded as they arrive.
 
 from __future__ import annotations
 
+import functools
 import logging
 import os
 import time
@@ -20,12 +21,14 @@ import ray
 from sqlalchemy import select
 
 from service.artefacts import ArtefactStore
+from service.leases import SharedJobs
 from service.models import Agent, Job
 from service.planner import plan
 from service.queries import calibrator_input, model_input
 from service.results import RECORDERS, refresh_ratios
+from service.retry import Retrier
 from service.spec import ExperimentSpec
-from service.store import BLOCKED, DONE, FAILED, PENDING, Store, driver_id
+from service.store import BLOCKED, DONE, FAILED, PENDING, RUNNING, Store, driver_id
 from workers.remote import remote_functions
 
 log = logging.getLogger("ccalib.scheduler")
@@ -43,6 +46,17 @@ TRANSIENT_ERRORS: tuple[type[BaseException], ...] = (
     ray.exceptions.ActorDiedError,
 )
 KIND_ORDER = {"train": 0, "calibrate": 1, "evaluate": 2}
+
+
+def _retried(method: Callable[..., Any]) -> Callable[..., Any]:
+    """A driver method re-run by the driver's :class:`~service.retry.Retrier` when the results
+    database goes away under it (the method must be safe to re-run from the start)."""
+
+    @functools.wraps(method)
+    def wrapper(self: Driver, *args: Any, **kw: Any) -> Any:
+        return self.retry.call(method, self, *args, what=method.__name__.strip("_"), **kw)
+
+    return wrapper
 
 
 @dataclass
@@ -137,6 +151,7 @@ class Driver:
         lease_s: float = 120.0,
         max_in_flight: int | None = None,
         on_progress: Callable[[RunSummary, dict[str, int]], None] | None = None,
+        retrier: Retrier | None = None,
     ) -> None:
         self.store = store
         self.art = artefacts
@@ -146,6 +161,8 @@ class Driver:
         self.max_in_flight = max_in_flight
         self.on_progress = on_progress
         self.owner = driver_id()
+        # every store operation of the driver rides out a database that goes away for a while
+        self.retry = retrier or Retrier()
         self._remote: dict[str, Any] | None = None
         self._objects: OrderedDict[str, Any] = OrderedDict()  # key -> ObjectRef (LRU)
 
@@ -167,6 +184,7 @@ class Driver:
     def _calibrator_input(self, cal_key: str) -> Any:
         return self._put(f"cal:{cal_key}", lambda: calibrator_input(self.store, self.art, cal_key))
 
+    @_retried  # inputs are read from the store before the task is submitted
     def _submit(self, job: Job) -> Any:
         assert self._remote is not None
         fn = self._remote[job.kind]
@@ -179,20 +197,54 @@ class Driver:
         cal = self._calibrator_input(p["calibrator"]) if p["calibrator"] else None
         return fn.remote(p, model, cal)
 
+    # ---- the store, retried (docs/architecture.md#when-the-database-goes-away) ----
+
+    def _db(self, fn: Callable[..., Any], *args: Any, **kw: Any) -> Any:
+        """``fn(*args, **kw)``, one store transaction, retried while the database is away."""
+        return self.retry.call(fn, *args, **kw)
+
+    def _claim(self, job: Job) -> bool:
+        if self._db(self.store.claim, job.key, self.owner, self.lease_s):
+            return True
+        # a claim committed just before the connection was lost is ours all the same
+        return self.retry.retried and self._db(self._holds, job.key, RUNNING)
+
+    def _record(self, job: Job, result: Any) -> bool:
+        """Record a result Ray returned; the result stays in memory while the store is away."""
+        recorder = RECORDERS[job.kind]
+        what = f"recording {job.kind} job {job.key[:12]}"
+        if self._db(recorder, self.store, self.art, job, result, owner=self.owner, what=what):
+            return True
+        # a record committed just before the connection was lost is recorded all the same
+        return self.retry.retried and self._db(self._holds, job.key, DONE)
+
+    def _holds(self, key: str, status: str) -> bool:
+        """Whether job ``key`` has ``status`` (for ``running``: under this driver's lease)."""
+        with self.store.session() as s:
+            job = s.get(Job, key)
+            if job is None or job.status != status:
+                return False
+            return status != RUNNING or job.lease_owner == self.owner
+
     # ---- the loop ----
 
     def run(self, spec: ExperimentSpec) -> RunSummary:
         start = time.monotonic()
-        exp_id = self.store.register_experiment(
-            spec.name, spec.model_dump(mode="json"), spec.spec_hash()
+        exp_id = self._db(
+            self.store.register_experiment,
+            spec.name,
+            spec.model_dump(mode="json"),
+            spec.spec_hash(),
         )
-        self.store.add_jobs(exp_id, plan(spec))
-        self.store.set_experiment_status(exp_id, "running")
-        released = self.store.release_stale()
+        self._db(self.store.add_jobs, exp_id, plan(spec))
+        self._db(self.store.set_experiment_status, exp_id, "running")
+        released = self._db(self.store.release_stale)
         if released:
             log.info("released %d jobs left running by a driver that is gone", released)
         summary = RunSummary(exp_id, {})
         self._catch_up(spec, exp_id)
+        shared = SharedJobs(self.store, exp_id)  # jobs other drivers may run for us too
+        self._db(shared.newly_done)
         if self._remote is None:
             self._remote = remote_functions()
         in_flight: dict[Any, Job] = {}
@@ -200,13 +252,17 @@ class Driver:
         last_beat = time.monotonic()
         try:
             while True:
+                self._take_in(spec, exp_id, shared)
                 if len(in_flight) < capacity:
                     for job in self._ready(exp_id, capacity - len(in_flight), in_flight.values()):
-                        if self.store.claim(job.key, self.owner, self.lease_s):
+                        if self._claim(job):
                             in_flight[self._submit(job)] = job
                 self._progress(summary, exp_id, in_flight)
                 if not in_flight:
-                    break
+                    if not self._db(shared.held_elsewhere):
+                        break  # nothing needed is running anywhere: nothing left to wait for
+                    time.sleep(shared.poll_s)  # another live driver runs what is needed
+                    continue
                 waited = time.monotonic()
                 done, _ = ray.wait(
                     list(in_flight), num_returns=1, timeout=min(5.0, self.lease_s / 4)
@@ -215,21 +271,36 @@ class Driver:
                 for ref in done:
                     job = in_flight.pop(ref)
                     self._collect(spec, exp_id, job, ref, summary)
+                    shared.recorded(job.key)
                 if time.monotonic() - last_beat > self.lease_s / 4:
-                    self.store.heartbeat(
-                        [j.key for j in in_flight.values()], self.owner, self.lease_s
+                    self._db(
+                        self.store.heartbeat,
+                        [j.key for j in in_flight.values()],
+                        self.owner,
+                        self.lease_s,
                     )
                     last_beat = time.monotonic()
         finally:
             for ref in in_flight:
                 ray.cancel(ref, force=False)
-        summary.counts = self.store.status_counts(exp_id)
+        summary.counts = self._db(self.store.status_counts, exp_id)
         summary.seconds = time.monotonic() - start
         status = "done" if summary.ok else ("failed" if summary.complete else "incomplete")
-        self.store.set_experiment_status(exp_id, status)
+        self._db(self.store.set_experiment_status, exp_id, status)
         self._progress(summary, exp_id, {})
         return summary
 
+    def _take_in(self, spec: ExperimentSpec, exp_id: int, shared: SharedJobs) -> None:
+        """Jobs of other drivers: release those whose driver is gone (to be claimed again) and
+        take in those they finished, as if recorded here."""
+        released = self._db(shared.release_due)
+        if released:
+            log.info("released %d jobs of a driver that is gone", released)
+        new = self._db(shared.newly_done)
+        if new:
+            self._catch_up(spec, exp_id, set(new))
+
+    @_retried
     def _ready(self, exp_id: int, limit: int, running: Any) -> list[Job]:
         """Pending, needed jobs whose parents are all done; downstream kinds first, so an
         agent's calibrations and evaluations finish (and report) before more agents train."""
@@ -262,31 +333,32 @@ class Driver:
             log.warning(
                 "job %s %s lost (%s); retry=%s", job.kind, job.key[:12], type(exc).__name__, retry
             )
-            self.store.mark_failed(job.key, f"{type(exc).__name__}: {exc}", retry=retry)
+            self._db(self.store.mark_failed, job.key, f"{type(exc).__name__}: {exc}", retry=retry)
             if not retry:
                 self._failed(job, str(exc), summary)
             return
         except ray.exceptions.RayTaskError as exc:
             cause = exc.cause if exc.cause is not None else exc
             message = f"{type(cause).__name__}: {cause}"
-            self.store.mark_failed(job.key, message, retry=False)
+            self._db(self.store.mark_failed, job.key, message, retry=False)
             self._failed(job, message, summary)
             return
-        if not RECORDERS[job.kind](self.store, self.art, job, result):
+        if not self._record(job, result):
             return
         summary.executed[job.kind] = summary.executed.get(job.kind, 0) + 1
         if job.kind == "train":
             self._apply_seed_filter(spec, exp_id, [job.key])
         if job.kind == "evaluate":
-            refresh_ratios(self.store, exp_id, spec.r_min())
-        if self.tracker is not None:
-            self.tracker.log_job(exp_id, spec, job.key)
+            self._db(refresh_ratios, self.store, exp_id, spec.r_min())
+        if self.tracker is not None:  # its tracking_runs rows live in the results database
+            self._db(self.tracker.log_job, exp_id, spec, job.key)
 
     def _failed(self, job: Job, message: str, summary: RunSummary) -> None:
         log.error("job %s %s failed: %s", job.kind, job.key[:12], message)
         summary.failed.append((job.key, message))
-        self.store.block_dependants(job.key)
+        self._db(self.store.block_dependants, job.key)
 
+    @_retried
     def _apply_seed_filter(self, spec: ExperimentSpec, exp_id: int, train_keys: list[str]) -> None:
         """Dependants of an agent below the threshold are not needed by this experiment."""
         threshold = spec.threshold()
@@ -301,10 +373,16 @@ class Driver:
             deps = sorted(k for k, ps in parents.items() if key in ps)
             self.store.set_skipped(exp_id, deps, agent.nominal_return < threshold)
 
-    def _catch_up(self, spec: ExperimentSpec, exp_id: int) -> None:
+    @_retried
+    def _catch_up(self, spec: ExperimentSpec, exp_id: int, only: Any = None) -> None:
         """Apply the seed filter to agents already trained, refresh ratios, and log to MLflow
-        every done job this experiment has not tracked yet (e.g. the driver died in between)."""
-        done = [j for j in self.store.jobs(exp_id) if j.status == DONE]
+        every done job this experiment has not tracked yet (e.g. the driver died in between);
+        with ``only`` (a set of keys), just those jobs (done by another driver meanwhile)."""
+        done = [
+            j
+            for j in self.store.jobs(exp_id)
+            if j.status == DONE and (only is None or j.key in only)
+        ]
         self._apply_seed_filter(spec, exp_id, [j.key for j in done if j.kind == "train"])
         refresh_ratios(self.store, exp_id, spec.r_min())
         if self.tracker is not None:
@@ -314,7 +392,7 @@ class Driver:
     def _progress(self, summary: RunSummary, exp_id: int, in_flight: dict[Any, Job]) -> None:
         if self.on_progress is None:
             return
-        summary.counts = self.store.status_counts(exp_id)
+        summary.counts = self._db(self.store.status_counts, exp_id)
         running: dict[str, int] = {}
         for job in in_flight.values():
             running[job.kind] = running.get(job.kind, 0) + 1

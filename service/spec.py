@@ -81,6 +81,8 @@ class AgentsSpec(_Strict):
     """Keep a seed only if its nominal mean return >= threshold (default: thesis Table B.3)."""
     nominal_episodes: int = Field(default=100, ge=1, le=10_000)
     """Greedy episodes of the nominal screening that threshold applies to."""
+    determinism: Literal["machine", "portable"] = "machine"
+    """machine: bitwise reproducible on one machine; portable: generic CPU kernels (slower)."""
 
     @field_validator("seeds")
     @classmethod
@@ -330,8 +332,9 @@ class ExperimentSpec(_Strict):
         r = self.evaluation.r_min
         return float(R_MIN[self.env] if r is None else r)
 
-    def spec_hash(self) -> str:
-        return content_key(self.model_dump(mode="json"))
+    def spec_hash(self) -> str:  # the default determinism is left out: hashes as before it
+        machine = {"agents": {"determinism"}} if self.agents.determinism == "machine" else None
+        return content_key(self.model_dump(mode="json", exclude=machine))
 
 
 def shift_grid(env: str, values: Any) -> list[float]:

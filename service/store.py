@@ -21,7 +21,9 @@ from sqlalchemy.engine import make_url
 from sqlalchemy.orm import Session, sessionmaker
 
 from service.jobs import PlannedJob
+from service.migrate import migration_lock
 from service.models import Base, Experiment, ExperimentJob, Job, JobDependency
+from service.retry import sqlite_busy_ms
 
 MIGRATIONS = Path(__file__).resolve().parent.parent / "migrations"
 DONE, PENDING, RUNNING, FAILED, BLOCKED = "done", "pending", "running", "failed", "blocked"
@@ -51,6 +53,11 @@ def _owner_is_dead(owner: str | None) -> bool:
     return False
 
 
+def _same(column: Any, value: Any) -> Any:
+    """``column = value``, where a NULL value matches NULL."""
+    return column.is_(None) if value is None else column == value
+
+
 def sqlite_url(path: str | Path) -> str:
     return f"sqlite:///{Path(path).resolve()}"
 
@@ -60,7 +67,7 @@ def _configure_sqlite(engine: Engine) -> None:
     def _pragmas(dbapi_conn: Any, _record: Any) -> None:
         cur = dbapi_conn.cursor()
         cur.execute("PRAGMA foreign_keys=ON")
-        cur.execute("PRAGMA busy_timeout=30000")
+        cur.execute(f"PRAGMA busy_timeout={sqlite_busy_ms()}")  # 30 s unless overridden
         if not _is_readonly_conn(dbapi_conn):
             cur.execute("PRAGMA journal_mode=WAL")
             cur.execute("PRAGMA synchronous=NORMAL")
@@ -110,7 +117,8 @@ def _alembic(engine: Engine, action: str, revision: str) -> None:
 
     cfg = Config()
     cfg.set_main_option("script_location", str(MIGRATIONS))
-    with engine.begin() as conn:
+    # one migrating process at a time; Alembic re-reads the revision inside the lock
+    with migration_lock(engine) as conn:
         cfg.attributes["connection"] = conn
         getattr(command, action)(cfg, revision)
 
@@ -298,13 +306,26 @@ class Store:
         """Return to ``pending`` every running job whose driver is gone (lease expired, or a
         dead process on this host). Returns how many were released."""
         now = utcnow()
-        released = 0
         with self.session() as s:
-            for job in s.scalars(select(Job).where(Job.status == RUNNING)):
-                expired = job.lease_expires_at is None or job.lease_expires_at < now
-                if expired or _owner_is_dead(job.lease_owner):
-                    job.status, job.lease_owner, job.lease_expires_at = PENDING, None, None
-                    released += 1
+            held = s.execute(
+                select(Job.key, Job.lease_owner, Job.lease_expires_at).where(Job.status == RUNNING)
+            ).all()
+        released = 0
+        for key, owner, expires in held:
+            if not (expires is None or expires < now or _owner_is_dead(owner)):
+                continue
+            with self.session() as s:  # only if nobody claimed or renewed it since it was read
+                res = s.execute(
+                    update(Job)
+                    .where(
+                        Job.key == key,
+                        Job.status == RUNNING,
+                        _same(Job.lease_owner, owner),
+                        _same(Job.lease_expires_at, expires),
+                    )
+                    .values(status=PENDING, lease_owner=None, lease_expires_at=None)
+                )
+                released += res.rowcount
         return released
 
     def claim(self, key: str, owner: str, lease_s: float) -> bool:

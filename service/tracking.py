@@ -199,6 +199,8 @@ class Tracker:
         return self._log_evaluate(exp_id, spec, key, payload, label, parent)
 
     def _log_train(self, exp_id: int, spec: ExperimentSpec, key: str) -> str:
+        from ccalib.agents.environment import environment_label
+
         with self.store.session() as s:
             agent = s.get(Agent, key)
             assert agent is not None
@@ -208,10 +210,13 @@ class Tracker:
             "algo": agent.algo,
             "seed": str(agent.seed),
             **_flat("hp.", agent.hyperparameters),
+            # the training process's versions and CPU kernels (NULL for older agents)
+            **{k: v for k, v in _flat("environment.", agent.environment or {}).items() if v},
         }
         run = self._new_run(
             exp_id, spec, key, f"{agent.algo}-seed{agent.seed}", "train", None, params
         )
+        self.client.set_tag(run, "ccalib.environment", environment_label(agent.environment))
         curve_path = self.art.path(agent.model_uri).with_suffix(".curve.json")
         series: dict[str, list[tuple[int, float]]] = {}
         if curve_path.exists():

@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from service.artefacts import ArtefactStore
+from service.migrate import serialised
 from service.store import Store, sqlite_url
 
 if TYPE_CHECKING:
@@ -122,7 +123,8 @@ class Workspace:
 
         self.root.mkdir(parents=True, exist_ok=True)
         root = self.mlflow_artifacts if self.embedded_mlflow else None
-        return Tracker(store, self.artefacts(), self.mlflow_uri, artifact_root=root)
+        with serialised(self.mlflow_uri):  # MLflow creates its tables on first use, racily
+            return Tracker(store, self.artefacts(), self.mlflow_uri, artifact_root=root)
 
     def close(self) -> None:
         """Dispose of the store's engine and drop the tracker (idempotent). A later

@@ -35,8 +35,25 @@ def _agent(model: dict[str, Any]) -> Any:
 
 
 def run_train(payload: dict[str, Any]) -> dict[str, Any]:
-    """Train one agent and screen it on the nominal env (the seed filter's number)."""
+    """Train one agent and screen it on the nominal env (the seed filter's number).
+
+    ``payload["determinism"] == "portable"`` (absent: ``machine``) trains and screens in a
+    fresh process with portable CPU kernels (:mod:`ccalib.agents.determinism`). The result's
+    ``environment`` is the training process's (:func:`ccalib.agents.environment.environment`).
+    """
+    from ccalib.agents.determinism import check_determinism, run_portable
+
+    mode = payload.get("determinism", "machine")
+    check_determinism(mode)
+    if mode == "portable":
+        return dict(run_portable("workers.tasks:train_and_screen", payload))
+    return train_and_screen(payload)
+
+
+def train_and_screen(payload: dict[str, Any]) -> dict[str, Any]:
+    """:func:`run_train`'s work in this process, with this process's CPU kernels."""
     from ccalib.agents import train
+    from ccalib.agents.environment import environment
     from ccalib.envs import SHIFTS, make_env
     from ccalib.evaluation import evaluate, greedy
 
@@ -61,6 +78,7 @@ def run_train(payload: dict[str, Any]) -> dict[str, Any]:
         "nominal_return": float(nominal.mean()),
         "curve": {k: [(int(s), float(v)) for s, v in pts] for k, pts in agent.curve.items()},
         "train_seconds": float(agent.train_seconds),
+        "environment": environment(),
     }
 
 

@@ -7,6 +7,7 @@ Nothing here touches the database or MLflow: :mod:`service.report.record` record
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import pandas as pd
@@ -27,7 +28,12 @@ def write_folder(rep: ExperimentReport, reports_dir: Path) -> Path:
     folder.mkdir(parents=True, exist_ok=True)
     rep.ratios.to_csv(folder / "ratios.csv", index=False)
     rep.summary.to_csv(folder / "summary.csv", index=False)
-    rep.agents.drop(columns=["agent_key"]).to_csv(folder / "agents.csv", index=False)
+    agents = rep.agents.drop(columns=["agent_key"])
+    if "environment" in agents:  # one JSON object per agent, empty for agents without one
+        agents["environment"] = [
+            json.dumps(e, sort_keys=True) if e else "" for e in agents["environment"]
+        ]
+    agents.to_csv(folder / "agents.csv", index=False)
     rep.evaluations.to_csv(folder / "evaluations.csv", index=False)
     names = figures(rep, folder)
     text = markdown(rep, names)

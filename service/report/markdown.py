@@ -45,6 +45,7 @@ def _preamble(rep: ExperimentReport) -> list[str]:
         f"- agents: {', '.join(spec.agents.algos)}; seeds kept {len(kept)} of {len(rep.agents)} "
         f"(threshold {spec.threshold():g} on the nominal mean return): "
         f"{', '.join(str(s) for s in kept['seed'])}",
+        *_environments(rep.agents),
         f"- ratio = (mu_cal - r_min) / (mu_uncal - r_min), r_min = {spec.r_min():g}; IQM over "
         f"seeds, {int(spec.report.level * 100)} % percentile bootstrap CI ({spec.report.reps} "
         "resamples of seeds, jointly across shift values)",
@@ -56,6 +57,23 @@ def _preamble(rep: ExperimentReport) -> list[str]:
             "ratio is undefined or meaningless): not used"
         )
     return lines
+
+
+def _environments(agents: pd.DataFrame) -> list[str]:
+    """One "environment" line per distinct training environment (versions, CPU kernels, CPU),
+    naming its agents when there are several; nothing when no agent is recorded yet."""
+    from ccalib.agents.environment import environment_label
+
+    if not len(agents) or "environment" not in agents:
+        return []
+    groups: dict[str, list[str]] = {}
+    for a in agents.itertuples():
+        label = environment_label(a.environment)
+        groups.setdefault(label, []).append(f"{a.algo} seed {a.seed}")
+    if len(groups) == 1:
+        return [f"- environment: {next(iter(groups))}"]
+    lines = [f"- {len(groups)} training environments (per-seed numbers differ between them):"]
+    return lines + [f"  - {label}: {', '.join(who)}" for label, who in groups.items()]
 
 
 def _headline(rep: ExperimentReport) -> list[str]:

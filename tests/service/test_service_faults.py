@@ -90,12 +90,19 @@ def test_a_worker_killed_mid_job_is_retried_and_the_experiment_completes(
     store = ws.store()
     killed: list[int] = []
 
+    def train_job_running() -> bool:
+        """Whether the driver has claimed the train job: its row is `running` (read as any
+        reader reads it, on a connection of its own)."""
+        df = run_query(ws.db_url, "SELECT status FROM jobs WHERE kind = 'train'")
+        return list(df["status"]) == ["running"]
+
     def kill_a_training_worker() -> None:
-        deadline = time.monotonic() + 60
+        # mid-job: the train job's row is `running` and a Ray worker runs it (Ray titles the
+        # process after the task only while the task executes), polled until both hold
+        deadline = time.monotonic() + 180
         while time.monotonic() < deadline and not killed:
             running = tasks_under(os.getpid(), "ray::run_train")
-            if running:
-                time.sleep(0.5)  # mid-job, not at its first instruction
+            if running and train_job_running():
                 os.kill(running[0], signal.SIGKILL)
                 killed.append(running[0])
                 return

@@ -15,7 +15,7 @@ from service.models import Agent, Job
 from service.query import ReadOnlyError, run_query
 from service.store import BLOCKED, DONE, PENDING, RUNNING, Store, current_revision, make_engine
 
-HEAD = "0004"
+HEAD = "0005"
 TABLES = {"experiments", "jobs", "job_dependencies", "experiment_jobs", "agents", "calibrators",
           "evaluations", "ratios", "reports", "tracking_runs", "alembic_version"}  # fmt: skip
 

@@ -1,0 +1,84 @@
+"""A throw-away PostgreSQL server of a test's own, on loopback, that the test may stop and start.
+
+Never the server CI starts (``CCALIB_TEST_POSTGRES_URL``): its own data directory under /tmp,
+its own port (a free-port probe), always stopped and removed at the end. As root, the server
+runs as the ``postgres`` user (``initdb`` refuses root), like ``.ci/run`` does.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import glob
+import os
+import pwd
+import shlex
+import shutil
+import socket
+import subprocess
+import tempfile
+from pathlib import Path
+
+
+def pg_bin() -> Path | None:
+    """The newest installed PostgreSQL's bin folder (Debian layout), or None."""
+    found = sorted(glob.glob("/usr/lib/postgresql/*/bin/initdb"), key=_version)
+    return Path(found[-1]).parent if found else None
+
+
+def _version(path: str) -> tuple[int, ...]:
+    part = Path(path).parts[-3]
+    return tuple(int(x) for x in part.split(".") if x.isdigit())
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+class PgServer:
+    """``initdb`` + ``pg_ctl start`` on a fresh data dir; :meth:`stop` / :meth:`start` mid-test,
+    :meth:`destroy` at the end (stops it if running, removes the data dir)."""
+
+    def __init__(self, bindir: Path) -> None:
+        self.bin = bindir
+        self.port = free_port()
+        self.data = Path(tempfile.mkdtemp(prefix="ccalib-outage-pg-"))
+        self._as_postgres = os.geteuid() == 0
+        if self._as_postgres:
+            pw = pwd.getpwnam("postgres")
+            os.chown(self.data, pw.pw_uid, pw.pw_gid)
+        self._run(f"{self.bin}/initdb -D {self.data} -A trust -U postgres")
+
+    @property
+    def url(self) -> str:
+        return f"postgresql://postgres@127.0.0.1:{self.port}/postgres"
+
+    def _run(self, cmd: str) -> None:
+        argv = (
+            ["su", "postgres", "-s", "/bin/sh", "-c", cmd]
+            if self._as_postgres
+            else ["sh", "-c", cmd]
+        )
+        subprocess.run(argv, check=True, capture_output=True, timeout=120)
+
+    def start(self) -> None:
+        opts = shlex.quote(f"-p {self.port} -k {self.data} -c listen_addresses=127.0.0.1")
+        self._run(f"{self.bin}/pg_ctl -D {self.data} -l {self.data}/server.log -w -o {opts} start")
+
+    def stop(self) -> None:
+        """``pg_ctl stop -m fast``: every session is terminated (admin shutdown), new
+        connections are refused until :meth:`start`."""
+        self._run(f"{self.bin}/pg_ctl -D {self.data} -m fast -w stop")
+
+    def create_database(self, name: str) -> str:
+        import psycopg
+
+        with psycopg.connect(self.url, autocommit=True) as conn:
+            conn.execute(f'CREATE DATABASE "{name}"')
+        return f"postgresql://postgres@127.0.0.1:{self.port}/{name}"
+
+    def destroy(self) -> None:
+        with contextlib.suppress(subprocess.CalledProcessError):  # not running
+            self.stop()
+        shutil.rmtree(self.data, ignore_errors=True)
