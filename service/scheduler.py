@@ -11,10 +11,12 @@ from __future__ import annotations
 import functools
 import logging
 import os
+import socket
 import time
 from collections import OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import ray
@@ -88,17 +90,42 @@ LOCAL_NODE_IP = "127.0.0.2"
 JOB_ENV_VAR = "RAY_JOB_CONFIG_JSON_ENV_VAR"
 
 
+LOCAL_CLUSTER = "a Ray cluster running on this machine (ray start)"
+
+
+def running_local_cluster() -> str | None:
+    """The GCS address of a cluster that ``ray start`` started on this machine, if it still
+    answers; None otherwise (no cluster, or a stale ``ray_current_cluster`` file left by a
+    cluster that is gone). Ray keeps the file in its temp dir: ``$RAY_TMPDIR/ray``, else
+    ``$TMPDIR/ray``, else ``/tmp/ray``; a driver's private ``ray.init`` writes none."""
+    base = os.environ.get("RAY_TMPDIR") or os.environ.get("TMPDIR") or "/tmp"
+    try:
+        address = (Path(base) / "ray" / "ray_current_cluster").read_text().strip()
+        host, _, port = address.rpartition(":")
+        with socket.create_connection((host, int(port)), timeout=1.0):
+            return address
+    except (OSError, ValueError):
+        return None
+
+
 def ray_target(address: str | None = None) -> tuple[str | None, str]:
     """The cluster address a driver joins (None: start a private local Ray) and why.
 
     An explicit ``address`` wins (``local`` forces the private Ray); else ``$RAY_ADDRESS``,
-    which Ray sets to its cluster's address in a Ray job's driver; else a private Ray. A
+    which Ray sets to its cluster's address in a Ray job's driver; else a cluster started with
+    ``ray start`` on this machine that still answers (:func:`running_local_cluster`), so many
+    drivers on one machine share its CPUs instead of each starting a Ray; else a private Ray. A
     dashboard URL (``http://HEAD:8265``, what ``ray job`` reads from ``$RAY_ADDRESS``) is
     refused with ``ValueError``: a driver joins by the cluster's address, ``HEAD:6379``."""
     env = os.environ.get("RAY_ADDRESS") or None
     address = address or env
-    if address is None or address == "local":
-        return None, "no cluster address given" if address is None else "address 'local'"
+    if address == "local":
+        return None, "address 'local'"
+    if address is None:
+        running = running_local_cluster()
+        if running is not None:
+            return running, LOCAL_CLUSTER
+        return None, "no cluster address given"
     if address.startswith(("http://", "https://")):
         raise ValueError(
             f"Ray address {address} is a dashboard (Ray Jobs) address: a driver joins a "
@@ -119,7 +146,9 @@ def init_ray(address: str | None = None, num_cpus: int | None = None) -> str:
         return "Ray: already initialised in this process"
     target, why = ray_target(address)
     if target is not None:
-        ray.init(address=target, log_to_driver=False)
+        # a cluster on this machine: the driver is one of its nodes' hosts, by its address
+        local = {"_node_ip_address": target.rpartition(":")[0]} if why == LOCAL_CLUSTER else {}
+        ray.init(address=target, log_to_driver=False, **local)
         nodes = sum(1 for n in ray.nodes() if n.get("Alive"))
         return (
             f"Ray: joined the cluster at {target} ({why}): {nodes} node(s), {cluster_cpus()} CPUs"

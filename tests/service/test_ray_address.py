@@ -13,16 +13,42 @@ import pytest
 import yaml
 from tiny_spec import TINY_SPEC
 
-from service.scheduler import JOB_ENV_VAR, ray_target
+from service.scheduler import JOB_ENV_VAR, LOCAL_CLUSTER, ray_target, running_local_cluster
 
 ROOT = Path(__file__).resolve().parents[2]
 
 
 @pytest.fixture
-def clean_env(monkeypatch: pytest.MonkeyPatch) -> pytest.MonkeyPatch:
+def clean_env(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> pytest.MonkeyPatch:
     monkeypatch.delenv("RAY_ADDRESS", raising=False)
     monkeypatch.delenv(JOB_ENV_VAR, raising=False)
+    monkeypatch.setenv("RAY_TMPDIR", str(tmp_path))  # no `ray start` cluster of this machine
     return monkeypatch
+
+
+def test_a_running_local_cluster_is_joined_and_a_stale_one_is_not(
+    clean_env: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
+    import socket
+
+    (tmp_path / "ray").mkdir()
+    current = tmp_path / "ray" / "ray_current_cluster"
+    with socket.socket() as gone:  # a port nothing listens on: a cluster that is gone
+        gone.bind(("127.0.0.2", 0))
+        stale = gone.getsockname()[1]
+    current.write_text(f"127.0.0.2:{stale}\n")
+    assert running_local_cluster() is None
+    assert ray_target(None) == (None, "no cluster address given")
+    with socket.socket() as gcs:  # something answering where the file points
+        gcs.bind(("127.0.0.2", 0))
+        gcs.listen()
+        address = f"127.0.0.2:{gcs.getsockname()[1]}"
+        current.write_text(address + "\n")
+        assert running_local_cluster() == address
+        assert ray_target(None) == (address, LOCAL_CLUSTER)
+        assert ray_target("local") == (None, "address 'local'")  # still forces a private Ray
+        clean_env.setenv("RAY_ADDRESS", "127.0.0.9:6379")  # an address in the environment wins
+        assert ray_target(None) == ("127.0.0.9:6379", "RAY_ADDRESS")
 
 
 def test_no_address_is_a_private_local_ray(clean_env: pytest.MonkeyPatch) -> None:

@@ -65,7 +65,8 @@ def _stop(proc: subprocess.Popen[bytes]) -> None:
                 os.kill(pid, signal.SIGKILL)
 
 
-Cluster = tuple[str, str, subprocess.Popen[bytes]]  # GCS address, dashboard URL, worker node
+# GCS address, dashboard URL, worker node, and RAY_TMPDIR for a driver that should find it
+Cluster = tuple[str, str, subprocess.Popen[bytes], Path]
 
 
 @contextlib.contextmanager
@@ -81,7 +82,10 @@ def _two_node_cluster(logs: Path) -> Iterator[Cluster]:
     env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0", "PATH": path,
            "RAY_GRACEFUL_SHUTDOWN_DRAIN_TIMEOUT_S": "0"}  # fmt: skip
     env.pop("RAY_ADDRESS", None)
-    temp = tempfile.mkdtemp(prefix="ccalib-ray-", dir="/tmp")  # short: Ray's socket paths
+    # short: Ray's socket paths; Ray's temp dir is "<RAY_TMPDIR>/ray", so a driver given
+    # RAY_TMPDIR=<base> finds this cluster's ray_current_cluster file and no other
+    base = Path(tempfile.mkdtemp(prefix="ccalib-ray-", dir="/tmp"))
+    temp = str(base / "ray")
     files = contextlib.ExitStack()
     common = {"env": env, "start_new_session": True, "stdin": subprocess.DEVNULL}
     head = subprocess.Popen(
@@ -104,12 +108,12 @@ def _two_node_cluster(logs: Path) -> Iterator[Cluster]:
         )  # fmt: skip
         procs.append(worker)
         _wait_for_nodes(api, 2)
-        yield address, api, worker
+        yield address, api, worker, base
     finally:
         for proc in reversed(procs):
             _stop(proc)
         files.close()
-        shutil.rmtree(temp, ignore_errors=True)
+        shutil.rmtree(base, ignore_errors=True)
 
 
 @pytest.fixture
@@ -191,7 +195,7 @@ def test_a_node_lost_mid_job_is_survived(two_node_cluster: Cluster, tmp_path: Pa
     retries the job on the surviving node and the experiment completes."""
     from ray.job_submission import JobStatus
 
-    _, api, worker = two_node_cluster
+    _, api, worker, _ = two_node_cluster
     job_id = _submit(api, tmp_path, "tiny-node-lost")
     deadline = time.monotonic() + 240
     while time.monotonic() < deadline and not tasks_under(worker.pid, "ray::run_train"):
@@ -216,7 +220,7 @@ def test_submit_to_a_two_node_cluster_uses_both_nodes(
 ) -> None:
     from ray.job_submission import JobStatus, JobSubmissionClient
 
-    _, api, _ = shared_cluster
+    _, api, _, _ = shared_cluster
     spec = {**TINY_SPEC, "name": "tiny-cluster"}
     spec_path = tmp_path / "tiny-cluster.yaml"
     spec_path.write_text(yaml.safe_dump(spec))
@@ -255,7 +259,7 @@ def test_ray_job_submit_of_ccalib_run_joins_the_cluster(
     gives a job's driver, instead of starting a private Ray; every job runs on its nodes."""
     from ray.job_submission import JobStatus
 
-    address, api, _ = shared_cluster
+    address, api, _, _ = shared_cluster
     work = tmp_path / "job"  # the uploaded working dir: the spec alone
     work.mkdir()
     (work / "tiny-ray-job.yaml").write_text(yaml.safe_dump({**TINY_SPEC, "name": "tiny-ray-job"}))
@@ -276,6 +280,34 @@ def test_ray_job_submit_of_ccalib_run_joins_the_cluster(
     assert "ran 12 jobs" in proc.stdout  # `ray job submit` follows the job's logs to the end
     with Store(sqlite_url(workspace / "results.db")) as store:
         experiment, jobs = store.experiment("tiny-ray-job"), store.jobs()
+    assert experiment is not None and experiment.status == "done"
+    assert len(jobs) == 12 and {j.status for j in jobs} == {"done"}
+    assert {j.node_id for j in jobs} <= _wait_for_nodes(api, 2)  # this cluster's nodes
+
+
+def test_a_driver_joins_the_ray_cluster_running_on_its_machine(
+    shared_cluster: Cluster, tmp_path: Path
+) -> None:
+    """Many drivers on one machine share one `ray start` cluster instead of each starting a
+    private Ray: a plain `ccalib run` (no address anywhere) finds the running cluster, says
+    so, and runs every job on its nodes."""
+    address, api, _, ray_tmpdir = shared_cluster
+    assert (ray_tmpdir / "ray" / "ray_current_cluster").read_text().strip() == address
+    spec_path = tmp_path / "tiny-local-cluster.yaml"
+    spec_path.write_text(yaml.safe_dump({**TINY_SPEC, "name": "tiny-local-cluster"}))
+    workspace = tmp_path / "ws"
+    env = {k: v for k, v in os.environ.items() if not k.startswith("RAY_")}  # no $RAY_ADDRESS
+    env |= {"RAY_USAGE_STATS_ENABLED": "0", "RAY_TMPDIR": str(ray_tmpdir)}
+    proc = subprocess.run(
+        [sys.executable, "-m", "service.cli", "run", str(spec_path), "--workspace",
+         str(workspace), "--no-progress"],
+        capture_output=True, text=True, timeout=400, env=env, cwd=ROOT,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    joined = f"Ray: joined the cluster at {address} (a Ray cluster running on this machine"
+    assert joined in proc.stdout and "private local Ray" not in proc.stdout, proc.stdout
+    with Store(sqlite_url(workspace / "results.db")) as store:
+        experiment, jobs = store.experiment("tiny-local-cluster"), store.jobs()
     assert experiment is not None and experiment.status == "done"
     assert len(jobs) == 12 and {j.status for j in jobs} == {"done"}
     assert {j.node_id for j in jobs} <= _wait_for_nodes(api, 2)  # this cluster's nodes
