@@ -20,8 +20,11 @@ from service.store import DONE, RUNNING, Store
 class SharedJobs:
     """What one driver knows of its experiment's jobs while other drivers may run them."""
 
-    def __init__(self, store: Store, experiment_id: int, poll_s: float = 2.0) -> None:
+    def __init__(
+        self, store: Store, experiment_id: int, owner: str | None = None, poll_s: float = 2.0
+    ) -> None:
         self.store = store
+        self.owner = owner  # this driver: its own jobs are never released by itself
         self.experiment_id = experiment_id
         self.poll_s = poll_s
         self._known: set[str] | None = None  # done jobs already taken in
@@ -56,7 +59,7 @@ class SharedJobs:
         if time.monotonic() - self._last_release < self.poll_s:
             return 0
         self._last_release = time.monotonic()
-        return self.store.release_stale()
+        return self.store.release_stale(keep_owner=self.owner)
 
     def held_elsewhere(self) -> int:
         """How many of the experiment's needed jobs are running (under any driver's lease)."""

@@ -272,7 +272,9 @@ class Driver:
             log.info("released %d jobs left running by a driver that is gone", released)
         summary = RunSummary(exp_id, {})
         self._catch_up(spec, exp_id)
-        shared = SharedJobs(self.store, exp_id)  # jobs other drivers may run for us too
+        # jobs other drivers may run for us too (never releasing our own, whose leases may
+        # lapse while the database is away: the heartbeat renews them once it is back)
+        shared = SharedJobs(self.store, exp_id, owner=self.owner)
         self._db(shared.newly_done)
         if self._remote is None:
             self._remote = remote_functions()

@@ -302,9 +302,10 @@ class Store:
                 out[dep.job_key].append(dep.parent_key)
         return out
 
-    def release_stale(self) -> int:
+    def release_stale(self, keep_owner: str | None = None) -> int:
         """Return to ``pending`` every running job whose driver is gone (lease expired, or a
-        dead process on this host). Returns how many were released."""
+        dead process on this host), except ``keep_owner``'s (a live driver asking: its own
+        leases may have lapsed while the database was away). Returns how many were released."""
         now = utcnow()
         with self.session() as s:
             held = s.execute(
@@ -312,6 +313,8 @@ class Store:
             ).all()
         released = 0
         for key, owner, expires in held:
+            if owner is not None and owner == keep_owner:
+                continue
             if not (expires is None or expires < now or _owner_is_dead(owner)):
                 continue
             with self.session() as s:  # only if nobody claimed or renewed it since it was read

@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+from datetime import datetime
 from pathlib import Path
 
 import pytest
@@ -79,6 +80,13 @@ def test_claim_is_exclusive_and_stale_leases_are_released(db_url: str) -> None:
     states = {j.key: (j.status, j.attempts) for j in store.jobs(exp)}
     assert states[jobs[1].key] == (PENDING, 1)
     assert states[jobs[0].key] == (RUNNING, 1)  # our own live lease stays
+    # a lease of ours that lapsed (the database was away longer than the lease): another
+    # driver may release it, the driver itself never does
+    me = f"{socket.gethostname()}:{os.getpid()}"
+    with store.session() as s:
+        s.get(Job, jobs[0].key).lease_expires_at = datetime(2000, 1, 1)
+    assert store.release_stale(keep_owner=me) == 0
+    assert store.release_stale() == 1
 
 
 def test_failure_blocks_dependants_and_retry_unblocks(db_url: str) -> None:
