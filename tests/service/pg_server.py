@@ -13,10 +13,11 @@ import os
 import pwd
 import shlex
 import shutil
-import socket
 import subprocess
 import tempfile
 from pathlib import Path
+
+from procs import free_port
 
 
 def pg_bin() -> Path | None:
@@ -28,12 +29,6 @@ def pg_bin() -> Path | None:
 def _version(path: str) -> tuple[int, ...]:
     part = Path(path).parts[-3]
     return tuple(int(x) for x in part.split(".") if x.isdigit())
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 class PgServer:

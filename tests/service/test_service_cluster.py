@@ -11,7 +11,6 @@ import contextlib
 import os
 import shutil
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -24,7 +23,7 @@ from pathlib import Path
 
 import pytest
 import yaml
-from procs import cmdline, descendants, tasks_under
+from procs import cmdline, descendants, free_port, tasks_under
 from tiny_spec import TINY_SPEC
 
 from service.store import Store, sqlite_url
@@ -34,17 +33,11 @@ RAY = str(Path(sys.executable).parent / "ray")
 HEAD_IP, WORKER_IP = "127.0.0.2", "127.0.0.3"
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 def _node_ports() -> list[str]:
     """Free ports for a node's agents, so nodes (and other local Rays) never collide."""
     names = ["dashboard-agent-listen-port", "dashboard-agent-grpc-port", "metrics-export-port",
              "runtime-env-agent-port"]  # fmt: skip
-    return [f"--{name}={_free_port()}" for name in names]
+    return [f"--{name}={free_port()}" for name in names]
 
 
 def _stop(proc: subprocess.Popen[bytes]) -> None:
@@ -75,7 +68,7 @@ def _two_node_cluster(logs: Path) -> Iterator[Cluster]:
     one CPU each, in a Ray temp dir of their own: their `ray_current_cluster` file stays out
     of /tmp/ray (other sessions' `ray.init()` never finds them) and a Ray job's RAY_ADDRESS
     names this cluster, whatever other Rays run on the host."""
-    gcs, dashboard = _free_port(), _free_port()
+    gcs, dashboard = free_port(), free_port()
     # a node with ccalib installed: the job's `ccalib run` entrypoint is on its PATH
     path = f"{Path(sys.executable).parent}{os.pathsep}{os.environ.get('PATH', '')}"
     # no drain on SIGTERM: a node stops at once, not after the drain's 30 s
@@ -91,7 +84,7 @@ def _two_node_cluster(logs: Path) -> Iterator[Cluster]:
     head = subprocess.Popen(
         [RAY, "start", "--head", f"--port={gcs}", "--num-cpus=1", "--include-dashboard=true",
          "--dashboard-host=127.0.0.1", f"--dashboard-port={dashboard}", f"--temp-dir={temp}",
-         f"--ray-client-server-port={_free_port()}", f"--node-ip-address={HEAD_IP}", "--block", *_node_ports()],
+         f"--ray-client-server-port={free_port()}", f"--node-ip-address={HEAD_IP}", "--block", *_node_ports()],
         stdout=files.enter_context(open(logs / "head.out", "wb")),  # noqa: SIM115
         stderr=subprocess.STDOUT, **common,
     )  # fmt: skip

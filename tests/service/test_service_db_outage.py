@@ -281,6 +281,6 @@ def test_errors_are_classified_and_the_limit_spans_the_outage(tmp_path: Path) ->
 
 
 def _closed_port() -> int:
-    from pg_server import free_port
+    from procs import free_port
 
     return free_port()  # nothing listens there once the probe's socket is closed

@@ -5,18 +5,14 @@ artefacts and the report run to the server; ``ccalib ui`` sends the user to the 
 from __future__ import annotations
 
 import copy
-import os
-import signal
-import socket
 import subprocess
 import sys
-import time
-import urllib.request
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
 import yaml
+from procs import free_port, mlflow_http
 from sqlalchemy import text
 from tiny_spec import TINY_SPEC
 
@@ -26,47 +22,18 @@ CCALIB = Path(sys.executable).with_name("ccalib")
 MLFLOW = Path(sys.executable).with_name("mlflow")
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @pytest.fixture
 def mlflow_server(tmp_path: Path) -> Iterator[str]:
     """The URI of a fresh ``mlflow server`` (its own SQLite store and artefact root), up once
     ``/health`` answers; its whole process group is stopped at the end."""
     root = tmp_path / "mlflow-server"
     root.mkdir()
-    port = _free_port()
+    port = free_port()
     cmd = [str(MLFLOW), "server", "--backend-store-uri", f"sqlite:///{root / 'mlflow.db'}",
            "--default-artifact-root", (root / "art").as_uri(), "--host", "127.0.0.1",
            "--port", str(port), "--workers", "1"]  # fmt: skip
-    log = root / "server.log"
-    with log.open("wb") as out:
-        server = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, cwd=root,
-                                  start_new_session=True)  # fmt: skip
-    uri = f"http://127.0.0.1:{port}"
-    try:
-        deadline = time.monotonic() + 180  # ~15 s to come up, much longer on a loaded machine
-        while True:
-            try:
-                with urllib.request.urlopen(f"{uri}/health", timeout=2) as r:
-                    if r.status == 200:
-                        break
-            except OSError:
-                pass
-            if server.poll() is not None or time.monotonic() > deadline:
-                pytest.fail(f"mlflow server did not come up:\n{log.read_text()[-3000:]}")
-            time.sleep(0.5)
+    with mlflow_http(cmd, port, root / "server.log") as uri:
         yield uri
-    finally:
-        os.killpg(server.pid, signal.SIGTERM)
-        try:
-            server.wait(timeout=30)
-        except subprocess.TimeoutExpired:
-            os.killpg(server.pid, signal.SIGKILL)
-            server.wait(timeout=30)
 
 
 def test_a_run_is_tracked_on_an_mlflow_tracking_server(mlflow_server: str, tmp_path: Path) -> None:

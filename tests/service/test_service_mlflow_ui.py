@@ -8,19 +8,16 @@ REST calls are answered; what the page should list is read from the same REST AP
 from __future__ import annotations
 
 import json
-import os
 import shutil
-import signal
-import socket
 import subprocess
 import sys
-import time
 import urllib.request
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import pytest
+from procs import free_port, mlflow_http
 
 from service.tracking import experiment_url, ui_links
 
@@ -31,45 +28,18 @@ pytestmark = pytest.mark.skipif(
 )
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @pytest.fixture(scope="module")
 def mlflow_ui(tiny_run: dict[str, Any], tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
     """The base URL of an MLflow UI server on the tiny experiment's store, started as
     ``ccalib ui`` starts it; stopped (its whole process group) when the module ends."""
     ws = tiny_run["workspace"]
-    port = _free_port()
+    port = free_port()
     log = tmp_path_factory.mktemp("mlflow-ui") / "server.log"
     cmd = [sys.executable, "-m", "mlflow", "ui", "--backend-store-uri", ws.mlflow_uri,
            "--host", "127.0.0.1", "--port", str(port), "--workers", "1",
            "--default-artifact-root", ws.mlflow_artifacts.as_uri()]  # fmt: skip
-    with log.open("wb") as out:
-        server = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, start_new_session=True)
-    base = f"http://127.0.0.1:{port}"
-    try:
-        deadline = time.monotonic() + 120  # it takes ~15 s to come up
-        while True:
-            try:
-                with urllib.request.urlopen(f"{base}/health", timeout=2) as r:
-                    if r.status == 200:
-                        break
-            except OSError:
-                pass
-            if server.poll() is not None or time.monotonic() > deadline:
-                pytest.fail(f"the MLflow UI did not come up:\n{log.read_text()[-3000:]}")
-            time.sleep(0.5)
+    with mlflow_http(cmd, port, log, timeout=120) as base:
         yield base
-    finally:
-        os.killpg(server.pid, signal.SIGTERM)
-        try:
-            server.wait(timeout=30)
-        except subprocess.TimeoutExpired:
-            os.killpg(server.pid, signal.SIGKILL)
-            server.wait(timeout=30)
 
 
 def _api(base: str, path: str, body: dict[str, Any] | None = None) -> dict[str, Any]:
