@@ -2,21 +2,12 @@
 
 from __future__ import annotations
 
-from typing import Any
-
 from service.jobs import PlannedJob, job_key
 from service.spec import ExperimentSpec, method_label
 
-__all__ = ["PlannedJob", "calibrator_params", "job_key", "plan"]
+__all__ = ["PlannedJob", "job_key", "plan"]
 
 _job = PlannedJob.make
-
-
-def calibrator_params(method: Any) -> dict[str, Any]:
-    """The constructor parameters of a method spec: every field but its name and label, with
-    ``options`` merged in (an option enters a job's key only when given; see
-    :mod:`ccalib.calibration.registry`). ``make_calibrator(method.name, ...)`` builds it."""
-    return dict(method.calibrator_params())
 
 
 def _determinism(mode: str) -> dict[str, str]:
@@ -68,7 +59,7 @@ def plan(spec: ExperimentSpec) -> list[PlannedJob]:
                         "physics": spec.physics,
                         "agent": train.key,
                         "method": method.name,
-                        "params": calibrator_params(method),
+                        "params": method.calibrator_params(),  # options only when given
                         "transitions": spec.calibration.transitions,
                         "seed": spec.calibration.seed,
                         "gamma": float(hparams["gamma"]),
