@@ -11,106 +11,29 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
-from contextlib import contextmanager
 from pathlib import Path
 from typing import Annotated
 
 import typer
 
+from service.cli_common import (
+    Db,
+    Mlflow,
+    RayAddress,
+    Workspace_,
+    exit_if_database_away,
+    experiment_or_exit,
+    fail,
+    open_workspace,
+    spec_or_exit,
+)
 from service.console import Format, closing_lines, comparison_table, emit, err, out, print_report
 from service.logs import routed_output
-from service.spec import SpecError, load_spec
+from service.spec import SpecError
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, help=__doc__)
 db_app = typer.Typer(help="Results database maintenance.", no_args_is_help=True)
 app.add_typer(db_app, name="db")
-
-Workspace_ = Annotated[
-    Path | None,
-    typer.Option(
-        "--workspace",
-        "-w",
-        help="Workspace folder [default: ./ccalib-workspace]",
-        envvar="CCALIB_WORKSPACE",
-        show_default=False,
-    ),
-]
-Db = Annotated[
-    str | None,
-    typer.Option(
-        "--db",
-        help="Results database URL [default: <workspace>/results.db]",
-        envvar="CCALIB_DB_URL",
-        show_default=False,
-    ),
-]
-Mlflow = Annotated[
-    str | None,
-    typer.Option(
-        "--mlflow",
-        help="MLflow tracking URI [default: <workspace>/mlflow.db]",
-        envvar="MLFLOW_TRACKING_URI",
-        show_default=False,
-    ),
-]
-RayAddress = Annotated[
-    str | None,
-    typer.Option(
-        "--ray-address",
-        help="Ray cluster address [default: a local Ray]",
-        envvar="RAY_ADDRESS",
-        show_default=False,
-    ),
-]
-
-
-def _fail(message: str, code: int) -> typer.Exit:
-    err.print(message, markup=False, highlight=False)
-    return typer.Exit(code)
-
-
-@contextmanager
-def _exit_if_database_away(name: str) -> Iterator[None]:
-    """Exit 1 with a clear message, not a traceback, when the results database stays away
-    (docs/architecture.md#when-the-database-goes-away); finished jobs are kept."""
-    from service.retry import DatabaseUnavailable, is_transient, summary
-
-    try:
-        yield
-    except Exception as exc:
-        if isinstance(exc, DatabaseUnavailable):
-            why = str(exc)
-        elif is_transient(exc):
-            why = f"the results database is unreachable: {summary(exc)}"
-        else:
-            raise
-        raise _fail(
-            f"error: {why}\nexperiment {name!r} stopped; every job recorded so far is kept: "
-            f"run `ccalib resume {name}` once the database is back",
-            1,
-        ) from None
-
-
-def _workspace(workspace: Path | None, db: str | None, mlflow: str | None):  # noqa: ANN202
-    from service.workspace import Workspace
-
-    return Workspace.resolve(workspace, db, mlflow)
-
-
-def _experiment_or_exit(store, name: str, db_url: str):  # noqa: ANN001, ANN202
-    """The experiment row named ``name``, or exit 2 saying it is not in the database."""
-    exp = store.experiment(name)
-    if exp is None:
-        raise _fail(f"no experiment named {name!r} in {db_url}", 2)
-    return exp
-
-
-def _spec_or_exit(path: Path):  # noqa: ANN202
-    try:
-        return load_spec(path)
-    except SpecError as exc:
-        raise _fail(str(exc), 2) from None
 
 
 def _execute(spec, ws, ray_address: str | None, num_cpus: int | None, progress: bool) -> int:  # noqa: ANN001
@@ -122,7 +45,7 @@ def _execute(spec, ws, ray_address: str | None, num_cpus: int | None, progress: 
     try:  # a cluster address that cannot be joined is refused before anything is written
         ray_target(ray_address)
     except ValueError as exc:
-        raise _fail(str(exc), 2) from None
+        raise fail(str(exc), 2) from None
     with routed_output(ws.logs, (out, err)) as log:  # third-party output: to the log file only
         store = ws.store()
         # every path is absolute from here on; a Ray job's working dir (the cwd) can be cleaned
@@ -163,8 +86,8 @@ def run(
     progress: Annotated[bool, typer.Option(help="Live progress display")] = True,
 ) -> None:
     """Run an experiment (finished jobs are reused), then print its report."""
-    spec = _spec_or_exit(spec_path)  # validated before anything is written
-    with _exit_if_database_away(spec.name), _workspace(workspace, db, mlflow) as ws:
+    spec = spec_or_exit(spec_path)  # validated before anything is written
+    with exit_if_database_away(spec.name), open_workspace(workspace, db, mlflow) as ws:
         code = _execute(spec, ws, ray_address, num_cpus, progress)
     raise typer.Exit(code)
 
@@ -192,11 +115,11 @@ def submit(
     """Submit an experiment as a Ray job (like `ray job submit --working-dir . -- ccalib run`)."""
     from ray.job_submission import JobSubmissionClient
 
-    _spec_or_exit(spec_path)  # a bad spec is refused here, before anything reaches the cluster
+    spec_or_exit(spec_path)  # a bad spec is refused here, before anything reaches the cluster
     try:
         rel = spec_path.resolve().relative_to(working_dir.resolve())
     except ValueError:
-        raise _fail(
+        raise fail(
             f"SPEC.yaml: {spec_path} is not inside the working dir {working_dir}", 2
         ) from None
     entry = ["ccalib", "run", rel.as_posix(), "--no-progress"]
@@ -221,7 +144,7 @@ def submit(
             if "No available agent" in str(exc) and time.monotonic() < deadline:
                 time.sleep(2)
                 continue
-            raise _fail(f"--address {address}: cannot submit the job: {exc}", 1) from None
+            raise fail(f"--address {address}: cannot submit the job: {exc}", 1) from None
     out.print(f"submitted Ray job {job_id}", markup=False)
     out.print(f"follow its logs:  ray job logs --follow {job_id} --address {address}", markup=False)
     out.print(f"its status:       ray job status {job_id} --address {address}", markup=False)
@@ -241,9 +164,9 @@ def resume(
     """Continue an experiment from the database: finished jobs are never redone."""
     from service.spec import ExperimentSpec
 
-    with _exit_if_database_away(experiment), _workspace(workspace, db, mlflow) as ws:
+    with exit_if_database_away(experiment), open_workspace(workspace, db, mlflow) as ws:
         store = ws.store()
-        exp = _experiment_or_exit(store, experiment, ws.db_url)
+        exp = experiment_or_exit(store, experiment, ws.db_url)
         if retry_failed:
             store.unblock(exp.id)
         spec = ExperimentSpec.model_validate(exp.spec)
@@ -260,10 +183,10 @@ def status(
     """Jobs done / running / pending / failed per kind, for one or every experiment."""
     from service.progress import status_table
 
-    with _workspace(workspace, db, None) as ws:
+    with open_workspace(workspace, db, None) as ws:
         store = ws.store()
         if experiment is not None:
-            exps = [_experiment_or_exit(store, experiment, ws.db_url)]
+            exps = [experiment_or_exit(store, experiment, ws.db_url)]
         else:
             exps = store.experiments()
         if not exps:
@@ -283,10 +206,10 @@ def report(
     """Print an experiment's report and write it (Markdown, CSV, figures) and log it to MLflow."""
     from service.report import build_report, write_comparison
 
-    with _workspace(workspace, db, mlflow) as ws:
+    with open_workspace(workspace, db, mlflow) as ws:
         store = ws.store()
         for name in experiments:  # every name is checked before anything is written
-            _experiment_or_exit(store, name, ws.db_url)
+            experiment_or_exit(store, name, ws.db_url)
         reports = []
         for name in experiments:
             rep = build_report(store, name, ws.artefacts())
@@ -310,9 +233,9 @@ def ratios(
     """The per-seed improvement ratios of an experiment."""
     from service.queries import ratios_frame
 
-    with _workspace(workspace, db, None) as ws:
+    with open_workspace(workspace, db, None) as ws:
         store = ws.store()
-        exp = _experiment_or_exit(store, experiment, ws.db_url)
+        exp = experiment_or_exit(store, experiment, ws.db_url)
         emit(ratios_frame(store, exp.id), fmt, f"{experiment}: per-seed improvement ratios")
 
 
@@ -326,11 +249,11 @@ def query(
     """Run a read-only SQL query against the results database (writes are refused)."""
     from service.query import ReadOnlyError, run_query
 
-    ws = _workspace(workspace, db, None)
+    ws = open_workspace(workspace, db, None)
     try:
         df = run_query(ws.db_url, sql)
     except ReadOnlyError as exc:
-        raise _fail(str(exc), 2) from None
+        raise fail(str(exc), 2) from None
     emit(df, fmt, None)
 
 
@@ -352,7 +275,7 @@ def sweep(
 
     try:  # exit 0 when every trial is done, 2 for an invalid sweep (nothing written), else 1
         spec = load_sweep(sweep_path)
-        ws = _workspace(workspace, db, mlflow)
+        ws = open_workspace(workspace, db, mlflow)
         db_file = make_url(ws.db_url).database if ws.db_url.startswith("sqlite") else None
         if db_file and not Path(db_file).exists():  # nothing to sweep over: write nothing
             why = f"no results database at {db_file}: run the experiment first"
@@ -361,10 +284,10 @@ def sweep(
             result = run_sweep(spec, ws, ray_address)
             folder = write_sweep_report(build_sweep_report(ws.store(), spec.name), ws.reports)
     except SpecError as exc:
-        raise _fail(str(exc), 2) from None
+        raise fail(str(exc), 2) from None
     except Exception as exc:  # noqa: BLE001 — any runtime failure is exit 1
         logging.getLogger("ccalib.sweep").exception("sweep failed")
-        raise _fail(f"sweep failed: {type(exc).__name__}: {exc}", 1) from None
+        raise fail(f"sweep failed: {type(exc).__name__}: {exc}", 1) from None
     out.print(sweep_table(result, spec))
     how = f" ({'restored' if result.restored else 'fresh'} Tune run)"
     out.print(f"{len(result.trials)} trials: ran {result.executed}"
@@ -382,7 +305,7 @@ def ui(
     port: Annotated[int, typer.Option(help="Port on 127.0.0.1")] = 5000,
 ) -> None:
     """Start the MLflow UI on 127.0.0.1 for the workspace's tracking store (Ctrl-C stops it)."""
-    ws = _workspace(workspace, None, mlflow)
+    ws = open_workspace(workspace, None, mlflow)
     if ws.mlflow_uri.startswith("http"):
         out.print(f"the tracking server {ws.mlflow_uri} serves its own UI", markup=False)
         raise typer.Exit(0)
@@ -423,7 +346,7 @@ def db_upgrade(workspace: Workspace_ = None, db: Db = None) -> None:
     """Create or migrate the results database schema to the latest revision."""
     from service.store import current_revision, make_engine, upgrade
 
-    ws = _workspace(workspace, db, None)
+    ws = open_workspace(workspace, db, None)
     ws.root.mkdir(parents=True, exist_ok=True)
     engine = make_engine(ws.db_url)
     try:

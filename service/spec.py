@@ -6,45 +6,40 @@ reported, all at once (:func:`parse_spec`), as :class:`SpecError` naming the fie
 value and what is allowed.
 
 The calibration method models (:data:`METHOD_SPECS`: ``CCDiscSpec``, ``CCNNSpec``) are derived
-from the library's registry (:mod:`ccalib.calibration.registry`): their fields, defaults and
-types are the constructors', the top-level fields are the registry's ``spec_fields`` (every
-other parameter goes under ``options``), and a method is valid when the library can build it,
-so no default or range is written twice.
+from the library's registry in :mod:`service.spec_methods` and re-exported here.
 """
 
 from __future__ import annotations
 
-import inspect
-import json
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Annotated, Any, Literal, Self, TypeVar, Union
+from typing import Annotated, Any, Literal, TypeVar
 
 import numpy as np
 import yaml
 from pydantic import (
     BaseModel,
-    ConfigDict,
     Field,
     TypeAdapter,
     ValidationError,
-    create_model,
     field_validator,
     model_validator,
 )
-from pydantic_core import InitErrorDetails, PydanticCustomError
 
-from ccalib.calibration.registry import (
-    METHOD_NAMES,
-    METHODS,
-    calibrator_errors,
-    method_params,
-    option_names,
-    spec_fields,
-)
 from ccalib.envs import ENV_IDS, PHYSICS_MODES
 from service.keys import canonical_json as canonical_json  # re-exported for the sweeps
 from service.keys import content_key
+from service.spec_errors import location, message
+from service.spec_methods import (  # re-exported: the method models are part of the spec
+    METHOD_SPECS as METHOD_SPECS,
+)
+from service.spec_methods import CCDiscSpec as CCDiscSpec
+from service.spec_methods import CCNNSpec as CCNNSpec
+from service.spec_methods import MethodModel, Strict
+from service.spec_methods import MethodSpec as MethodSpec
+from service.spec_methods import error_detail as _error
+from service.spec_methods import method_label as method_label
+from service.spec_methods import validate_method as validate_method
 
 
 class SpecError(ValueError):
@@ -57,16 +52,11 @@ class SpecError(ValueError):
         super().__init__("\n".join(lines))
 
 
-class _Strict(BaseModel):
-    # a field's docstring is its description in the JSON Schema (service/schema.py)
-    model_config = ConfigDict(extra="forbid", frozen=True, use_attribute_docstrings=True)
-
-
-_M = TypeVar("_M", bound=_Strict)
+_M = TypeVar("_M", bound=Strict)
 _Errors = list[tuple[str, str]]  # (field path, message)
 
 
-class AgentsSpec(_Strict):
+class AgentsSpec(Strict):
     """The agents: one per algo and seed, trained with the preset and screened."""
 
     algos: list[Literal["dqn", "ddqn", "cql"]] = Field(default=["dqn"], min_length=1)
@@ -103,109 +93,7 @@ class AgentsSpec(_Strict):
         return list(range(self.seeds)) if isinstance(self.seeds, int) else list(self.seeds)
 
 
-class _MethodSpec(_Strict):
-    """Base of the derived method models (:func:`_method_model`): after pydantic's type
-    checks, the options are checked against the registry and the library builds the method,
-    each rejected value becoming an error at its field (``options.<param>`` for an option,
-    the method itself for a rule between several parameters)."""
-
-    name: str  # a Literal of the method's name in every derived model (the discriminator)
-    label: str | None = None
-    """The name reports and MLflow use (default: the method's name); not part of a job key."""
-
-    def calibrator_params(self) -> dict[str, Any]:
-        """The constructor parameters: every field but name and label, options merged in."""
-        params = self.model_dump(mode="json", exclude={"name", "label"})
-        options = params.pop("options", {}) or {}
-        return {**params, **options}
-
-    @model_validator(mode="after")
-    def _library_checks(self) -> Self:
-        dumped = self.model_dump(mode="json", exclude={"name", "label"})
-        errors = _method_errors(self.name, dumped)
-        if errors:
-            raise ValidationError.from_exception_data(type(self).__name__, errors)
-        return self
-
-
-def _error(loc: tuple[str, ...], message: str, value: Any) -> InitErrorDetails:
-    # the message goes in as a context value: braces in it must not be read as a template
-    err = PydanticCustomError("param_error", "{message}", {"message": message})
-    return InitErrorDetails(type=err, loc=loc, input=value)
-
-
-def _method_errors(name: str, dumped: dict[str, Any]) -> list[InitErrorDetails]:
-    """The registry's verdict on one method's fields (``dumped``, options included)."""
-    fields = set(spec_fields(name))
-    allowed = option_names(name)
-    options = dumped.pop("options", None) or {}
-    errors = []
-    for key, value in options.items():
-        if key in fields:
-            msg = f"{key} is a field of {name}: set it next to name, not under options"
-            errors.append(_error(("options", key), msg, value))
-        elif key not in allowed:
-            msg = f"unknown option {key!r} for {name}; allowed: {', '.join(allowed)}"
-            errors.append(_error(("options", key), msg, value))
-    params = {**dumped, **{k: v for k, v in options.items() if k in allowed}}
-    for err in calibrator_errors(name, params):
-        if len(err.params) > 1:
-            loc: tuple[str, ...] = ()
-        elif err.param in fields:
-            loc = (err.param,)
-        else:
-            loc = ("options", err.param)
-        errors.append(_error(loc, str(err), params.get(err.param) if loc else params))
-    return errors
-
-
-def _method_model(name: str) -> type[_MethodSpec]:
-    """The pydantic model of method ``name``: ``name`` (a Literal), ``label``, the registry's
-    spec fields with the constructor's defaults and annotations, and ``options``."""
-    params = method_params(name)
-    fields: dict[str, Any] = {"name": (Literal[name], ...)}
-    for p in spec_fields(name):
-        default = params[p].default
-        fields[p] = (params[p].annotation, ... if default is inspect.Parameter.empty else default)
-    fields["options"] = (dict[str, Any], Field(default_factory=dict))
-    cls = METHODS[name].cls
-    return create_model(  # type: ignore[no-any-return, call-overload]
-        f"{cls.__name__}Spec",
-        __base__=_MethodSpec,
-        __module__=__name__,
-        __doc__=f"A {name} method ({cls.__module__}.{cls.__name__}); "
-        f"options: {', '.join(option_names(name))}.",
-        **fields,
-    )
-
-
-METHOD_SPECS: dict[str, type[_MethodSpec]] = {n: _method_model(n) for n in METHOD_NAMES}
-"""The spec model of every calibration method, by name (what the sweeps validate against)."""
-CCDiscSpec = METHOD_SPECS["cc-disc"]
-CCNNSpec = METHOD_SPECS["cc-nn"]
-MethodSpec = Annotated[Union[tuple(METHOD_SPECS.values())], Field(discriminator="name")]  # noqa: UP007
-
-
-def validate_method(
-    config: Mapping[str, Any],
-) -> tuple[_MethodSpec | None, list[tuple[str, str]]]:
-    """Validate one method config (a mapping with ``name``, as under ``calibration.methods``).
-
-    Returns ``(model, [])`` or ``(None, errors)``; every error is ``(path, message)`` with the
-    path relative to the config ("alpha", "options.n_tilings"; "" for the method as a whole,
-    e.g. ``min_calib`` > ``max_calib``) and a message naming the value and what is allowed.
-    """
-    name = config.get("name")
-    if name not in METHOD_SPECS:
-        allowed = ", ".join(repr(n) for n in METHOD_NAMES)
-        return None, [("name", f"unknown method name {name!r}; allowed: {allowed}")]
-    try:
-        return METHOD_SPECS[name].model_validate(dict(config)), []
-    except ValidationError as exc:
-        return None, [(".".join(map(str, e["loc"])), _message(dict(e))) for e in exc.errors()]
-
-
-def _calibration_rules(transitions: int | None, methods: list[_MethodSpec]) -> list[str]:
+def _calibration_rules(transitions: int | None, methods: list[MethodModel]) -> list[str]:
     """The rules between the methods (distinct labels) and with ``transitions`` (CC-NN ``k``
     at most the calibration set; skipped when ``transitions`` is None, i.e. invalid)."""
     labels = [method_label(m) for m in methods]
@@ -223,7 +111,7 @@ def _calibration_rules(transitions: int | None, methods: list[_MethodSpec]) -> l
     return errors
 
 
-class CalibrationSpec(_Strict):
+class CalibrationSpec(Strict):
     """Observe each kept agent in the nominal env, then fit every method."""
 
     transitions: int = Field(default=10_000, ge=10, le=10_000_000)
@@ -242,7 +130,7 @@ class CalibrationSpec(_Strict):
         return self
 
 
-class GridRange(_Strict):
+class GridRange(Strict):
     """``num`` values from ``start`` to ``stop``, both included (numpy ``linspace``)."""
 
     start: float
@@ -250,7 +138,7 @@ class GridRange(_Strict):
     num: int = Field(ge=1, le=10_000)
 
 
-class ShiftSpec(_Strict):
+class ShiftSpec(Strict):
     """The shifted physics parameter and its grid."""
 
     param: str | None = None
@@ -266,7 +154,7 @@ class ShiftSpec(_Strict):
         return v
 
 
-class EvaluationSpec(_Strict):
+class EvaluationSpec(Strict):
     """Paired episodes of the uncalibrated and every calibrated policy over the shift grid."""
 
     episodes: int = Field(default=250, ge=1, le=100_000)
@@ -278,7 +166,7 @@ class EvaluationSpec(_Strict):
     """The return floor of the improvement ratio (default: thesis Table B.3)."""
 
 
-class ReportSpec(_Strict):
+class ReportSpec(Strict):
     """The bootstrap of the headline number's confidence interval."""
 
     reps: int = Field(default=50_000, ge=100, le=10_000_000)
@@ -289,7 +177,7 @@ class ReportSpec(_Strict):
     """Bootstrap seed."""
 
 
-class ExperimentSpec(_Strict):
+class ExperimentSpec(Strict):
     """A ccalib experiment: train agents, calibrate them, evaluate them under shift."""
 
     name: str = Field(min_length=1, max_length=200, pattern=r"^[A-Za-z0-9][A-Za-z0-9_.\-]*$")
@@ -348,31 +236,6 @@ def shift_grid(env: str, values: Any) -> list[float]:
     else:
         grid = np.asarray(values, dtype=float)
     return [float(x) for x in np.round(grid, 10)]
-
-
-def method_label(method: _MethodSpec, index: int = 0) -> str:
-    """The name a method is reported under: its ``label``, else its ``name``."""
-    return method.label or method.name
-
-
-def _loc(loc: tuple[Any, ...]) -> str:
-    # pydantic puts the discriminator tag into the location: drop it for a readable path
-    parts = [str(p) for p in loc if p not in METHOD_NAMES]
-    return ".".join(parts) or "(root)"
-
-
-def _message(err: dict[str, Any]) -> str:
-    kind = err.get("type", "")
-    value = err.get("input")
-    if kind == "extra_forbidden":
-        return "unknown key"
-    msg = str(err.get("msg", "invalid")).removeprefix("Value error, ")
-    if kind == "union_tag_invalid":
-        return "unknown method name; allowed: " + ", ".join(repr(n) for n in METHOD_NAMES)
-    if kind == "missing":
-        return "required field is missing"
-    shown = json.dumps(value) if isinstance(value, int | float | str | bool) else None
-    return f"{msg} (got {shown})" if shown and "got" not in msg else msg
 
 
 def _part(model: type[_M], raw: Any, keys: tuple[str, ...]) -> _M | None:
@@ -472,7 +335,7 @@ def parse_spec(data: Any, source: str = "spec") -> ExperimentSpec:
     try:
         spec = ExperimentSpec.model_validate(data)
     except ValidationError as exc:
-        errors = [(_loc(tuple(e["loc"])), _message(dict(e))) for e in exc.errors()]
+        errors = [(location(tuple(e["loc"])), message(dict(e))) for e in exc.errors()]
     errors += [e for e in _semantic_checks(data) if e not in errors]
     if errors:
         raise SpecError(errors, source)

@@ -23,16 +23,9 @@ from pydantic import Field, ValidationError, model_validator
 
 from ccalib.calibration.registry import METHOD_NAMES, searchable_params
 from service.keys import content_key
-from service.spec import (
-    METHOD_SPECS,
-    GridRange,
-    SpecError,
-    _message,
-    _MethodSpec,
-    _Strict,
-    read_yaml,
-    validate_method,
-)
+from service.spec import GridRange, SpecError, read_yaml
+from service.spec_errors import message as error_message
+from service.spec_methods import METHOD_SPECS, MethodModel, Strict, validate_method
 
 __all__ = ["METHOD_SPECS", "SweepSpec", "expand_search", "load_sweep", "parse_sweep"]
 
@@ -40,7 +33,7 @@ MAX_TRIALS = 10_000
 MAX_ERRORS = 10  # a grid with one bad value would otherwise repeat it per combination
 
 
-class Domain(_Strict):
+class Domain(Strict):
     """Where one parameter's values come from: exactly one of the four keys."""
 
     grid: list[Any] | None = Field(default=None, min_length=1)
@@ -75,11 +68,11 @@ class Domain(_Strict):
         return next(k for k in ("grid", "choice", "uniform", "loguniform") if getattr(self, k))
 
 
-class ShiftOverride(_Strict):
+class ShiftOverride(Strict):
     values: Literal["thesis"] | list[float] | GridRange
 
 
-class EvaluationOverride(_Strict):
+class EvaluationOverride(Strict):
     """Evaluation settings that replace the experiment's (default: the experiment's)."""
 
     episodes: int | None = Field(default=None, ge=1, le=100_000)
@@ -87,7 +80,7 @@ class EvaluationOverride(_Strict):
     shift: ShiftOverride | None = None
 
 
-class SweepSpec(_Strict):
+class SweepSpec(Strict):
     """A sweep over calibration hyperparameters on the kept agents of one experiment."""
 
     name: str = Field(min_length=1, max_length=200, pattern=r"^[A-Za-z0-9][A-Za-z0-9_.\-]*$")
@@ -123,7 +116,7 @@ class TrialConfig:
     """One calibration config: the searched values and the full calibrator params."""
 
     config: dict[str, Any]  # the searched parameters only
-    method: _MethodSpec  # validated, base merged in
+    method: MethodModel  # validated, base merged in
 
     @property
     def params(self) -> dict[str, Any]:
@@ -272,7 +265,7 @@ def parse_sweep(data: Any, source: str = "sweep") -> SweepSpec:
     except ValidationError as exc:
         sweep = None
         errors = [
-            (".".join(str(p) for p in e["loc"]) or "(root)", _message(dict(e)))
+            (".".join(str(p) for p in e["loc"]) or "(root)", error_message(dict(e)))
             for e in exc.errors()
         ]
     trials = sweep if sweep is not None else _trial_part(data)

@@ -1,0 +1,102 @@
+"""What every ``ccalib`` command shares: the workspace, database, MLflow and Ray options, and
+the exits (2 for invalid input, 1 for a runtime failure) with a message instead of a traceback.
+Commands defined in their own modules (``service/cli_*.py``) take their options from here.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from service.console import err
+from service.spec import SpecError, load_spec
+
+Workspace_ = Annotated[
+    Path | None,
+    typer.Option(
+        "--workspace",
+        "-w",
+        help="Workspace folder [default: ./ccalib-workspace]",
+        envvar="CCALIB_WORKSPACE",
+        show_default=False,
+    ),
+]
+Db = Annotated[
+    str | None,
+    typer.Option(
+        "--db",
+        help="Results database URL [default: <workspace>/results.db]",
+        envvar="CCALIB_DB_URL",
+        show_default=False,
+    ),
+]
+Mlflow = Annotated[
+    str | None,
+    typer.Option(
+        "--mlflow",
+        help="MLflow tracking URI [default: <workspace>/mlflow.db]",
+        envvar="MLFLOW_TRACKING_URI",
+        show_default=False,
+    ),
+]
+RayAddress = Annotated[
+    str | None,
+    typer.Option(
+        "--ray-address",
+        help="Ray cluster address [default: a local Ray]",
+        envvar="RAY_ADDRESS",
+        show_default=False,
+    ),
+]
+
+
+def fail(message: str, code: int) -> typer.Exit:
+    err.print(message, markup=False, highlight=False)
+    return typer.Exit(code)
+
+
+@contextmanager
+def exit_if_database_away(name: str) -> Iterator[None]:
+    """Exit 1 with a clear message, not a traceback, when the results database stays away
+    (docs/architecture.md#when-the-database-goes-away); finished jobs are kept."""
+    from service.retry import DatabaseUnavailable, is_transient, summary
+
+    try:
+        yield
+    except Exception as exc:
+        if isinstance(exc, DatabaseUnavailable):
+            why = str(exc)
+        elif is_transient(exc):
+            why = f"the results database is unreachable: {summary(exc)}"
+        else:
+            raise
+        raise fail(
+            f"error: {why}\nexperiment {name!r} stopped; every job recorded so far is kept: "
+            f"run `ccalib resume {name}` once the database is back",
+            1,
+        ) from None
+
+
+def open_workspace(workspace: Path | None, db: str | None, mlflow: str | None):  # noqa: ANN202
+    from service.workspace import Workspace
+
+    return Workspace.resolve(workspace, db, mlflow)
+
+
+def experiment_or_exit(store, name: str, db_url: str):  # noqa: ANN001, ANN202
+    """The experiment row named ``name``, or exit 2 saying it is not in the database."""
+    exp = store.experiment(name)
+    if exp is None:
+        raise fail(f"no experiment named {name!r} in {db_url}", 2)
+    return exp
+
+
+def spec_or_exit(path: Path):  # noqa: ANN202
+    try:
+        return load_spec(path)
+    except SpecError as exc:
+        raise fail(str(exc), 2) from None
