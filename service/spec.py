@@ -220,9 +220,40 @@ class ExperimentSpec(Strict):
         r = self.evaluation.r_min
         return float(R_MIN[self.env] if r is None else r)
 
-    def spec_hash(self) -> str:  # the default determinism is left out: hashes as before it
-        machine = {"agents": {"determinism"}} if self.agents.determinism == "machine" else None
-        return content_key(self.model_dump(mode="json", exclude=machine))
+    def spec_hash(self) -> str:
+        """The content key of the spec; a field added after the first release enters it only
+        when given (:data:`KEYED_WHEN_GIVEN`), so an upgrade leaves existing hashes as they were."""
+        return content_key(_without_new_defaults(self))
+
+
+KEYED_WHEN_GIVEN: dict[str, frozenset[str]] = {
+    "AgentsSpec": frozenset({"determinism"}),
+}
+"""Per spec model, the fields added after the first release: left out of the spec hash when at
+their default. A new field goes here (tests/service/test_content_keys.py pins the hashes)."""
+
+
+def _without_new_defaults(model: BaseModel) -> Any:
+    """``model`` dumped to JSON types, without the :data:`KEYED_WHEN_GIVEN` fields that are at
+    their default, recursively through sub-models and lists of them."""
+
+    def dump(value: Any) -> Any:
+        if isinstance(value, BaseModel):
+            late = KEYED_WHEN_GIVEN.get(type(value).__name__, frozenset())
+            out = {}
+            for name, field in type(value).model_fields.items():
+                v = getattr(value, name)
+                if name in late and v == field.get_default(call_default_factory=True):
+                    continue
+                out[name] = dump(v)
+            return out
+        if isinstance(value, list | tuple):
+            return [dump(v) for v in value]
+        if isinstance(value, dict):
+            return {k: dump(v) for k, v in value.items()}
+        return TypeAdapter(type(value)).dump_python(value, mode="json")
+
+    return dump(model)
 
 
 def shift_grid(env: str, values: Any) -> list[float]:
