@@ -1,7 +1,9 @@
 """Run every benchmark: ``python -m benchmarks [--full] [NAME ...]`` (quick mode by default).
 
 Each benchmark compares against its naive baseline in the same run, prints Markdown and writes
-it to ``benchmarks/results/<name>.md``.
+it to ``benchmarks/results/<name>.md``. The first run of ``bench_evaluation`` trains the
+thesis-preset LunarLander and CartPole DQNs it evaluates (a few CPU-minutes) and caches them
+under ``benchmarks/.cache/``.
 """
 
 from __future__ import annotations

@@ -94,15 +94,16 @@ def naive_ccdisc_select(cal: CCDisc, table: dict[int, float], q_fn, obs: np.ndar
 
 
 def interleaved_medians(fns: dict[str, Callable[[], object]], reps: int) -> dict[str, float]:
-    """Median seconds per call of each fn, calls interleaved round-robin to share drift."""
+    """Median thread-CPU seconds per call of each fn (``time.thread_time``: on a shared
+    machine wall time mostly measures the neighbours), calls interleaved round-robin."""
     times: dict[str, list[float]] = {k: [] for k in fns}
     for f in fns.values():
         f()  # warm-up
     for _ in range(reps):
         for name, f in fns.items():
-            t0 = time.perf_counter()
+            t0 = time.thread_time()
             f()
-            times[name].append(time.perf_counter() - t0)
+            times[name].append(time.thread_time() - t0)
     return {k: float(np.median(v)) for k, v in times.items()}
 
 
@@ -218,7 +219,7 @@ def run(quick: bool) -> None:
         f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} cores (a shared machine: absolute "
         f"times are noisy, ratios within a row are interleaved); "
         f"{n:,} random-policy calibration transitions per env; "
-        f"medians of {reps} interleaved repetitions (batch 1: {5 * reps}).",
+        f"thread-CPU-time medians of {reps} interleaved repetitions (batch 1: {5 * reps}).",
         "",
         "## Batched action selection (argmax of Q - delta)",
         "",

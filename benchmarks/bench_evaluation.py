@@ -1,13 +1,20 @@
-"""Benchmark: batched paired evaluation vs a per-step SB3 ``model.predict`` loop.
+"""Benchmark: batched paired evaluation on the thesis workloads vs two baselines in the same run.
 
-Work: greedy episodes of one SB3 DQN agent ([256, 256] MLP, thesis Table B.1) over the
-thesis shift grid. The batched engine (``evaluate_q_policies`` with the uncalibrated policy)
-runs V x E episodes as one batch; the baseline steps one gymnasium env at a time and calls
-``model.predict`` per step, as the thesis code did. Both run in the same process, torch one
-thread; throughput = env steps per second, median over repeats.
+Work per env: greedy episodes of a [256, 256] DQN over the thesis shift grid, E episodes per
+value (thesis: 250). LunarLander and CartPole use the thesis-preset DQN trained once and
+cached under benchmarks/.cache/ (``benchmarks.agents``; the first run trains them, a few
+CPU-minutes); MountainCar and Acrobot use untrained agents of the same architecture.
 
-CartPole uses a briefly trained agent (cached under benchmarks/.cache/); MountainCar,
-Acrobot and LunarLander use untrained agents of the same architecture (throughput only).
+* batched = ``evaluate_q_policies(q_fn, {"uncalibrated": None}, ...)`` on all V x E episodes;
+* SB3 loop = one ``make_env`` env per value, ``model.predict`` per step, as the thesis code
+  did (the workload's episodes, value-interleaved, up to a step budget);
+* raw sim = ``gymnasium.make`` (+ the shift) stepped with uniformly random actions over the
+  workload's episodes (same seeds and values) for the same number of steps as the batched
+  run (up to a budget): the simulator's own step rate, wrappers included.
+
+Throughput = useful env steps per CPU second (``time.process_time``, one torch / BLAS thread:
+on a shared machine wall time mostly measures the neighbours); each measurement is repeated,
+interleaved, and the median is reported. CartPole also times the evaluation job with CC-DISC beside the plain one.
 
     .venv/bin/python -m benchmarks.bench_evaluation [--quick]
 """
@@ -15,49 +22,28 @@ Acrobot and LunarLander use untrained agents of the same architecture (throughpu
 from __future__ import annotations
 
 import argparse
+import itertools
+import os
 import platform
 import statistics
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 import torch
 from stable_baselines3 import DQN
+from threadpoolctl import threadpool_limits
 
+from benchmarks.agents import trained_agent
+from benchmarks.bench_calibration import random_policy_transitions
+from ccalib.agents import q_function
+from ccalib.calibration import CCDisc
 from ccalib.envs import ENV_IDS, SHIFTS, make_env, thesis_grid
 from ccalib.evaluation import evaluate_q_policies, paired_seeds
 
 RESULTS = Path(__file__).parent / "results" / "evaluation.md"
-CACHE = Path(__file__).parent / ".cache"
-ENVS = list(ENV_IDS)  # the four thesis envs, in the envs module's order
-
-
-def cartpole_agent(steps: int) -> DQN:
-    """SB3 DQN on nominal CartPole with the thesis hyperparameters, cached by step count."""
-    path = CACHE / f"dqn_cartpole_{steps}.zip"
-    if path.exists():
-        return DQN.load(path, device="cpu")
-    model = DQN(
-        "MlpPolicy",
-        make_env("CartPole-v1"),
-        learning_rate=2.3e-3,
-        batch_size=64,
-        buffer_size=100_000,
-        learning_starts=1000,
-        gamma=0.99,
-        target_update_interval=10,
-        train_freq=256,
-        gradient_steps=128,
-        exploration_fraction=0.16,
-        exploration_final_eps=0.04,
-        policy_kwargs={"net_arch": [256, 256]},
-        seed=0,
-        device="cpu",
-    )
-    model.learn(steps)
-    CACHE.mkdir(exist_ok=True)
-    model.save(path)
-    return model
+TRAINED = ("LunarLander-v3", "CartPole-v1")
 
 
 def untrained_agent(env_id: str) -> DQN:
@@ -66,102 +52,164 @@ def untrained_agent(env_id: str) -> DQN:
     )
 
 
-def q_function(model: DQN):
-    """(B, obs_dim) float32 -> (B, A) Q-values from the agent's online network."""
-    net = model.q_net
-
-    def q_fn(obs: np.ndarray) -> np.ndarray:
-        with torch.no_grad():
-            return net(torch.as_tensor(obs)).numpy()
-
-    return q_fn
+def workload_episodes(env_id: str, grid: np.ndarray, episodes: int) -> list[tuple[int, float]]:
+    """(seed, shift value) of every workload episode, value-interleaved: episode i of every
+    value before episode i + 1, so any prefix covers the whole grid."""
+    seeds = paired_seeds(0, grid.shape[0], episodes).reshape(grid.shape[0], episodes)
+    return [(int(seeds[v, i]), float(grid[v])) for i in range(episodes) for v in range(len(grid))]
 
 
-def batched_rate(model: DQN, env_id: str, grid: np.ndarray, episodes: int) -> tuple[float, int]:
-    t0 = time.perf_counter()
+def batched_run(q_fn, env_id: str, grid: np.ndarray, episodes: int, cal=None) -> int:
+    """One evaluation job; returns its useful env steps."""
     res = evaluate_q_policies(
-        q_function(model),
-        {"uncalibrated": None},
-        env_id,
-        SHIFTS[env_id].param,
-        grid,
-        episodes,
-        seed=0,
+        q_fn, {"policy": cal}, env_id, SHIFTS[env_id].param, grid, episodes, seed=0
     )
-    dt = time.perf_counter() - t0
-    steps = int(res["uncalibrated"].lengths.sum())
-    return steps / dt, steps
+    return int(res["policy"].lengths.sum())
 
 
-def loop_rate(model: DQN, env_id: str, grid: np.ndarray, episodes: int) -> tuple[float, int]:
-    """Baseline: per-step ``model.predict`` on one env, the first ``episodes`` of each value."""
-    param = SHIFTS[env_id].param
-    seeds = paired_seeds(0, grid.shape[0], episodes)
-    steps = 0
-    t0 = time.perf_counter()
-    for v, value in enumerate(grid):
-        env = make_env(env_id, **{param: float(value)})
-        for i in range(episodes):
-            obs, _ = env.reset(seed=int(seeds[v * episodes + i]))
-            done = False
-            while not done:
-                action, _ = model.predict(obs, deterministic=True)
-                obs, _, te, tr, _ = env.step(int(action))
-                steps += 1
-                done = te or tr
-        env.close()
-    return steps / (time.perf_counter() - t0), steps
+def episode_loop(
+    env_id: str, work: list[tuple[int, float]], budget: int, act: Callable[[np.ndarray], int]
+) -> int:
+    """Step whole episodes of ``work`` (in order, again from the start when all are done) on
+    single envs until ``budget`` steps; ``act(obs)`` picks each action. Returns the steps."""
+    param, steps = SHIFTS[env_id].param, 0
+    envs: dict[float, object] = {}
+    for seed, value in itertools.cycle(work):
+        env = envs.setdefault(value, make_env(env_id, **{param: value}))
+        obs, _ = env.reset(seed=seed)  # type: ignore[attr-defined]
+        done = False
+        while not done:
+            obs, _, te, tr, _ = env.step(act(obs))  # type: ignore[attr-defined]
+            steps += 1
+            done = te or tr
+        if steps >= budget:
+            break
+    return steps
+
+
+def sb3_run(model: DQN, env_id: str, work, budget: int) -> int:
+    return episode_loop(
+        env_id, work, budget, lambda obs: int(model.predict(obs, deterministic=True)[0])
+    )
+
+
+def raw_run(env_id: str, work, budget: int, n_actions: int) -> int:
+    actions = itertools.cycle(np.random.default_rng(0).integers(0, n_actions, 1 << 16).tolist())
+    return episode_loop(env_id, work, budget, lambda obs: next(actions))
+
+
+def rates(fns: dict[str, Callable[[], int]], repeats: int) -> dict[str, tuple[float, int]]:
+    """Median steps/s (and steps per call) of each fn, calls interleaved round-robin."""
+    out: dict[str, list[tuple[float, int]]] = {k: [] for k in fns}
+    for _ in range(repeats):
+        for name, fn in fns.items():
+            t0 = time.process_time()
+            steps = fn()
+            out[name].append((steps / (time.process_time() - t0), steps))
+    return {k: (statistics.median(r for r, _ in v), v[0][1]) for k, v in out.items()}
+
+
+def ccdisc_job(q_fn, grid: np.ndarray, episodes: int, repeats: int) -> tuple[float, float]:
+    """CartPole: median seconds of the plain evaluation job and of the job under CC-DISC
+    (thesis defaults, fitted on 10,000 random-policy transitions), interleaved."""
+    t = random_policy_transitions("CartPole-v1", 10_000, seed=0)
+    cal = CCDisc().fit(t, q_fn, 0.99)
+    times: dict[str, list[float]] = {"plain": [], "ccdisc": []}
+    for _ in range(repeats):
+        for name, c in (("plain", None), ("ccdisc", cal)):
+            t0 = time.process_time()
+            batched_run(q_fn, "CartPole-v1", grid, episodes, c)
+            times[name].append(time.process_time() - t0)
+    return statistics.median(times["plain"]), statistics.median(times["ccdisc"])
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="short run (under ~2 minutes)")
+    parser.add_argument("--quick", action="store_true", help="fewer episodes (a few minutes)")
     args = parser.parse_args()
     torch.set_num_threads(1)
-    quick = args.quick
+    with threadpool_limits(limits=1):
+        run(args.quick)
+
+
+def run(quick: bool) -> None:
+    """Measure every env and write the Markdown report."""
+    episodes = 20 if quick else 250
     repeats = 3
-    rows = []
-    for env_id in ENVS:
+    raw_budget, sb3_budget = (50_000, 10_000) if quick else (400_000, 40_000)
+    load = os.getloadavg()[0]
+    rows, job = [], None
+    for env_id in ENV_IDS:
         grid = thesis_grid(env_id)
-        if env_id == "LunarLander-v3":
-            grid = grid[:: 6 if quick else 2]  # Box2D is slow: a sub-grid
-        if env_id == "CartPole-v1":
-            model, agent = cartpole_agent(10_000 if quick else 20_000), "trained"
+        if env_id in TRAINED:
+            model, agent = trained_agent(env_id).model, "trained"
         else:
             model, agent = untrained_agent(env_id), "untrained"
-        ep_batched = {"LunarLander-v3": 2 if quick else 8}.get(env_id, 10 if quick else 50)
-        ep_loop = 1
-        b = [batched_rate(model, env_id, grid, ep_batched) for _ in range(repeats)]
-        lo = [
-            loop_rate(model, env_id, grid[:: max(1, len(grid) // 4)], ep_loop)
-            for _ in range(repeats)
-        ]
-        b_rate, l_rate = statistics.median(r for r, _ in b), statistics.median(r for r, _ in lo)
-        rows.append((env_id, agent, len(grid), ep_batched, b[0][1], b_rate, lo[0][1], l_rate))
-        print(f"{env_id}: batched {b_rate:,.0f} steps/s, loop {l_rate:,.0f} steps/s", flush=True)
+        q_fn = q_function(model)
+        work = workload_episodes(env_id, grid, episodes)
+        n_actions = int(model.action_space.n)  # type: ignore[attr-defined]
+        done: dict[str, int] = {}  # the batched run goes first in each round: its steps
 
-    lines = [
-        "# Evaluation throughput: batched engine vs per-step SB3 loop",
-        "",
-        f"Machine: {platform.machine()}, {platform.processor() or 'cpu'}, torch threads = 1; "
-        f"mode: {'quick' if quick else 'full'}; median of {repeats} repeats.",
-        "Batched = `evaluate_q_policies(q_fn, {'uncalibrated': None}, ...)` (V x E episodes, one "
-        "batch; LunarLander via SyncVectorEnv, 64 sub-envs); loop = one gymnasium env, "
-        "`model.predict` per step, on every 4th grid value, 1 episode each.",
-        "",
-        "| env | agent | V | E | batched steps | batched steps/s | loop steps | loop steps/s "
-        "| ratio |",
-        "|---|---|---|---|---|---|---|---|---|",
-    ]
-    for env_id, agent, v, e, bs, br, ls, lr in rows:
-        lines.append(
-            f"| {env_id} | {agent} | {v} | {e} | {bs:,} | {br:,.0f} | {ls:,} | {lr:,.0f} "
-            f"| {br / lr:.1f}x |"
+        def batched(q=q_fn, e=env_id, g=grid, done=done) -> int:
+            done["steps"] = batched_run(q, e, g, episodes)
+            return done["steps"]
+
+        m = rates(
+            {
+                "batched": batched,
+                "raw": lambda e=env_id, w=work, a=n_actions, done=done: raw_run(
+                    e, w, min(done["steps"], raw_budget), a
+                ),
+                "sb3": lambda mo=model, e=env_id, w=work: sb3_run(mo, e, w, sb3_budget),
+            },
+            repeats,
         )
-    text = "\n".join(lines) + "\n"
+        rows.append((env_id, agent, len(grid), episodes, m))
+        print(
+            f"{env_id}: batched {m['batched'][0]:,.0f}, raw {m['raw'][0]:,.0f}, "
+            f"SB3 loop {m['sb3'][0]:,.0f} steps/s",
+            flush=True,
+        )
+        if env_id == "CartPole-v1":
+            job = ccdisc_job(q_fn, grid, episodes, repeats)
+    text = report(rows, job, quick, repeats, load, episodes)
     print(text)
     RESULTS.parent.mkdir(exist_ok=True)
     RESULTS.write_text(text)
+
+
+def report(rows, job, quick: bool, repeats: int, load: float, episodes: int) -> str:
+    lines = [
+        "# Evaluation throughput on the thesis workloads",
+        "",
+        f"`python -m benchmarks.bench_evaluation{' --quick' if quick else ''}` — "
+        f"{platform.processor() or platform.machine()}, torch threads = 1; load average at "
+        f"start {load:.1f} on {os.cpu_count()} cores (shared machine); median of {repeats} "
+        "interleaved repeats, CPU-time rates (one thread). Batched = `evaluate_q_policies` on all V x E episodes "
+        "(LunarLander: 64 unwrapped Box2D envs, only live episodes stepped); SB3 loop = one "
+        "env, `model.predict` per step; raw sim = `gymnasium.make` + shift, random actions, "
+        "the same episodes and (up to a budget) the same number of steps. Steps/s = useful "
+        "env steps per second.",
+        "",
+        "| env | agent | V | E | batched steps | batched steps/s | raw sim steps | "
+        "raw sim steps/s | SB3 loop steps | SB3 loop steps/s | batched / raw | batched / SB3 |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for env_id, agent, v, e, m in rows:
+        (br, bs), (rr, rs), (lr, ls) = m["batched"], m["raw"], m["sb3"]
+        lines.append(
+            f"| {env_id} | {agent} | {v} | {e} | {bs:,} | {br:,.0f} | {rs:,} | {rr:,.0f} | "
+            f"{ls:,} | {lr:,.0f} | {br / rr:.2f}x | {br / lr:.1f}x |"
+        )
+    if job is not None:
+        plain, disc = job
+        lines += [
+            "",
+            f"CartPole evaluation job (V = 15, E = {episodes}), trained "
+            f"agent: plain {plain:.2f} CPU s, with CC-DISC (thesis defaults) {disc:.2f} CPU s "
+            f"= {disc / plain:.2f}x.",
+        ]
+    return "\n".join(lines) + "\n"
 
 
 if __name__ == "__main__":

@@ -17,7 +17,15 @@ from dataclasses import dataclass
 import numpy as np
 
 from ccalib.calibration.base import AdaptiveCalibrator, Calibrator, QFunction
-from ccalib.envs import EpisodeSim, episode_seeds, make_sim, shift_spec, validate_shift
+from ccalib.envs import (
+    EnvRef,
+    EpisodeSim,
+    check_gym_shift,
+    episode_seeds,
+    make_sim,
+    shift_spec,
+    validate_shift,
+)
 
 Policy = Callable[[np.ndarray], np.ndarray]
 """``policy(obs)``: (B, obs_dim) float32 -> (B,) int actions (greedy, deterministic)."""
@@ -45,12 +53,23 @@ class PolicyEvaluation:
         return self.returns.mean(axis=1)
 
 
-def _check_grid(env_id: str, param: str, values: Sequence[float] | np.ndarray) -> np.ndarray:
-    shift_spec(env_id, param)
+def _check_grid(
+    env_id: EnvRef, param: str | None, values: Sequence[float] | np.ndarray
+) -> np.ndarray:
+    """The (V,) grid; for a :class:`GymEnv`, ``param=None`` is the nominal env (one value)."""
+    if isinstance(env_id, str):
+        shift_spec(env_id, param)  # type: ignore[arg-type]
     grid = np.asarray(values, dtype=np.float64)
     if grid.ndim != 1 or grid.size == 0:
         raise ValueError(f"values must be a non-empty 1-D grid of {param} values, got {values!r}")
-    validate_shift(env_id, param, grid)
+    if isinstance(env_id, str):
+        validate_shift(env_id, param, grid)  # type: ignore[arg-type]
+    elif param is None and grid.size != 1:
+        raise ValueError(
+            f"param=None (the nominal env) takes one placeholder value, got {values!r}"
+        )
+    elif param is not None:
+        check_gym_shift(env_id, param, grid)
     return grid
 
 
@@ -60,33 +79,40 @@ def _check_count(name: str, value: int) -> int:
     return int(value)
 
 
-def paired_seeds(seed: int, n_values: int, episodes: int) -> np.ndarray:
-    """(V * E,) reset seeds, row-major over (value v, episode i): ``episode_seed(seed, v, i)``."""
-    vv, ii = np.meshgrid(np.arange(n_values), np.arange(episodes), indexing="ij")
+def paired_seeds(
+    seed: int, n_values: int, episodes: int, grid_index: Sequence[int] | None = None
+) -> np.ndarray:
+    """(V * E,) reset seeds, row-major over (value v, episode i): ``episode_seed(seed, g, i)``
+    with ``g = grid_index[v]`` (default ``v``): a slice of a grid keeps the full grid's seeds."""
+    g = np.arange(n_values) if grid_index is None else np.asarray(grid_index, dtype=np.int64)
+    if g.shape != (n_values,) or (g.size and g.min() < 0):
+        raise ValueError(f"grid_index must be {n_values} non-negative ints, got {grid_index!r}")
+    vv, ii = np.meshgrid(g, np.arange(episodes), indexing="ij")
     return episode_seeds(seed, np.stack([vv.ravel(), ii.ravel()], axis=1))
 
 
 def _start_sims(
     stack: ExitStack,
     n_sims: int,
-    env_id: str,
-    param: str,
+    env_id: EnvRef,
+    param: str | None,
     grid: np.ndarray,
     episodes: int,
     seed: int,
     physics: str,
+    grid_index: Sequence[int] | None = None,
 ) -> list[EpisodeSim]:
     """``n_sims`` simulators, each queued with the same V * E paired episodes.
 
     Each is entered on ``stack`` as soon as it exists, so closing the stack closes every
     simulator started so far (also when a later one fails to start).
     """
-    seeds = paired_seeds(seed, grid.shape[0], episodes)
+    seeds = paired_seeds(seed, grid.shape[0], episodes, grid_index)
     values = np.repeat(grid, episodes)
     sims = []
     for _ in range(n_sims):
         sim = stack.enter_context(make_sim(env_id, physics))
-        sim.begin(seeds, {param: values})
+        sim.begin(seeds, {} if param is None else {param: values})
         sims.append(sim)
     return sims
 
@@ -103,8 +129,8 @@ def _check_policy_actions(actions: np.ndarray, n: int, n_actions: int) -> np.nda
 
 def evaluate(
     policy: Policy,
-    env_id: str,
-    param: str,
+    env_id: EnvRef,
+    param: str | None,
     values: Sequence[float] | np.ndarray,
     episodes: int,
     seed: int,
@@ -181,13 +207,14 @@ def _q_values(q_fn: QFunction, obs: np.ndarray, n_actions: int) -> np.ndarray:
 def evaluate_q_policies(
     q_fn: QFunction,
     calibrators: Mapping[str, Calibrator | None],
-    env_id: str,
-    param: str,
+    env_id: EnvRef,
+    param: str | None,
     values: Sequence[float] | np.ndarray,
     episodes: int,
     seed: int,
     physics: str = "consistent",
     gamma: float = 0.99,
+    grid_index: Sequence[int] | None = None,
 ) -> dict[str, PolicyEvaluation]:
     """Evaluate the greedy policy of ``q_fn`` under each calibrator, on paired episodes.
 
@@ -198,6 +225,10 @@ def evaluate_q_policies(
     y = r + gamma (1 - terminated) max_a' Q(s', a') from one more batched ``q_fn`` call on the
     next states of all adaptive policies (thesis §5.3.5). All E episodes of a shift value run
     in parallel, so each update sees one step of every running episode of that group.
+
+    ``grid_index``: the indices of ``values`` in a larger grid (default ``0..V-1``), whose
+    episodes' seeds they keep (:func:`paired_seeds`). Shift values never interact (adaptive
+    state is per group), so the slices of a grid, evaluated apart, give the whole grid's result.
     """
     if not calibrators:
         raise ValueError("calibrators is empty: give at least one policy (None = uncalibrated)")
@@ -212,7 +243,9 @@ def evaluate_q_policies(
             raise ValueError(f"calibrators[{name!r}] is not a Calibrator (got {type(cal)!r})")
     n_values = grid.shape[0]
     with ExitStack() as stack:
-        sims = _start_sims(stack, len(names), env_id, param, grid, episodes, seed, physics)
+        sims = _start_sims(
+            stack, len(names), env_id, param, grid, episodes, seed, physics, grid_index
+        )
         returns, lengths, tallies = _run_paired(q_fn, cals, sims, episodes, n_values, gamma)
 
     out = {}

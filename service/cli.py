@@ -16,6 +16,7 @@ from typing import Annotated
 
 import typer
 
+from service.cli_calibrate import calibrate
 from service.cli_common import (
     Db,
     Mlflow,
@@ -27,6 +28,7 @@ from service.cli_common import (
     open_workspace,
     spec_or_exit,
 )
+from service.cli_plan import plan
 from service.console import Format, closing_lines, comparison_table, emit, err, out, print_report
 from service.logs import routed_output
 from service.spec import SpecError
@@ -170,6 +172,7 @@ def resume(
         if retry_failed:
             store.unblock(exp.id)
         spec = ExperimentSpec.model_validate(exp.spec)
+        spec.imported_models()  # model files are read before the driver leaves the cwd
         code = _execute(spec, ws, ray_address, num_cpus, progress)
     raise typer.Exit(code)
 
@@ -367,6 +370,12 @@ def schema(
     from service.schema import emit_schema
 
     emit_schema(sweep, out_file)  # an unwritable FILE: SpecError, exit 2 in main()
+
+
+app.command("plan")(plan)
+
+
+app.command("calibrate")(calibrate)
 
 
 def main() -> None:

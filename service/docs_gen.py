@@ -395,11 +395,40 @@ def store_schema() -> str:
     )
 
 
+def reference_choices() -> str:
+    """The table of every choice ``protocol: reference`` makes (service.protocol)."""
+    from service.protocol import REFERENCE_CHOICES
+
+    envs = ("CartPole-v1", "MountainCar-v0", "Acrobot-v1", "LunarLander-v3")
+    rows = []
+    for i, c in enumerate(REFERENCE_CHOICES):
+        if callable(c.value):
+            values = {e: c.value(e) for e in envs}
+            ref = "; ".join(
+                f"{e.split('-')[0]} {_code(v)}" for e, v in values.items() if v is not None
+            )
+        else:
+            ref = _code(c.value)
+        where = c.path.replace("method:", "") if c.is_method else c.path
+        rows.append([i + 1, c.name, f"`{where}`", ref, _code(c.default), c.what, f"`{c.cite}`"])
+    header = [
+        "#",
+        "choice",
+        "spec setting",
+        "reference value",
+        "ccalib default",
+        "what",
+        "thesis code",
+    ]
+    return _table(header, rows)
+
+
 # ---- pages
 
 PAGES: dict[str, dict[str, Callable[[], str]]] = {
     "spec.md": {"experiment-spec": spec_reference, "sweep-spec": sweep_reference},
     "store.md": {"store-schema": store_schema},
+    "reference-protocol.md": {"reference-choices": reference_choices},
 }
 
 

@@ -22,12 +22,15 @@ class CalibratedPolicy(mlflow.pyfunc.PythonModel):
 
     def load_context(self, context: Any) -> None:
         from ccalib.agents import TrainedAgent
+        from ccalib.agents.imported import load_imported
         from ccalib.calibration.registry import calibrator_from_files
 
         info = json.loads(Path(context.artifacts["policy"]).read_text())
-        agent = TrainedAgent.from_bytes(
-            Path(context.artifacts["agent"]).read_bytes(), info["env"], info["algo"]
-        )
+        blob = Path(context.artifacts["agent"]).read_bytes()
+        if info.get("loader") == "sb3-dqn":  # a user's env or model: any SB3 DQN zip
+            agent: Any = load_imported(blob)
+        else:
+            agent = TrainedAgent.from_bytes(blob, info["env"], info["algo"])
         folder = Path(context.artifacts["calibrator"])
         files = {p.name: p.read_bytes() for p in folder.iterdir() if p.is_file()}
         self.q_fn = agent.q_fn()
@@ -44,6 +47,44 @@ class CalibratedPolicy(mlflow.pyfunc.PythonModel):
             obs = obs[None, :]
         lower_bound = self.q_fn(obs) - self.calibrator.offsets(obs)
         return np.argmax(lower_bound, axis=1).astype(np.int64)
+
+
+def example_observations(env: Any, n: int = 4) -> np.ndarray:
+    """(n, obs_dim) float32 initial observations of ``env`` (a built-in id or a GymEnv),
+    reset seeds 0..n-1: the pyfunc model's input example."""
+    from ccalib.envs import make_env
+
+    made = make_env(env) if isinstance(env, str) else env.make()
+    example = np.stack([made.reset(seed=i)[0] for i in range(n)]).astype(np.float32)
+    made.close()
+    return example
+
+
+def save_calibrated_policy(
+    target: Path, agent_zip: Path, calibrator_dir: Path, info: dict[str, Any], example: np.ndarray
+) -> None:
+    """Save the policy as a pyfunc model folder ``target`` (``mlflow.pyfunc.load_model``
+    loads it), with its signature inferred from ``example`` and the policy's actions on it."""
+    import tempfile
+
+    from mlflow.models import infer_signature
+
+    with tempfile.TemporaryDirectory() as d:
+        policy = Path(d) / "policy.json"
+        policy.write_text(json.dumps(info))
+        artifacts = {"agent": str(agent_zip), "calibrator": str(calibrator_dir),
+                     "policy": str(policy)}  # fmt: skip
+        loaded = CalibratedPolicy()  # to compute the signature; the saved one stays empty
+        loaded.load_context(type("Context", (), {"artifacts": artifacts})())
+        signature = infer_signature(example, loaded.predict(None, example))
+        mlflow.pyfunc.save_model(
+            path=str(target),
+            python_model=str(MODEL_CODE),  # models from code: no pickled object
+            artifacts=artifacts,
+            signature=signature,
+            input_example=example,
+            pip_requirements=REQUIREMENTS,
+        )
 
 
 def log_calibrated_policy(
@@ -63,26 +104,12 @@ def log_calibrated_policy(
     would leak into the environment)."""
     import tempfile
 
-    from mlflow.models import Model, infer_signature
+    from mlflow.models import Model
     from mlflow.utils.mlflow_tags import MLFLOW_LOGGED_MODELS
 
     with tempfile.TemporaryDirectory() as d:
-        policy = Path(d) / "policy.json"
-        policy.write_text(json.dumps(info))
-        artifacts = {"agent": str(agent_zip), "calibrator": str(calibrator_dir),
-                     "policy": str(policy)}  # fmt: skip
-        loaded = CalibratedPolicy()  # to compute the signature; the saved one stays empty
-        loaded.load_context(type("Context", (), {"artifacts": artifacts})())
-        signature = infer_signature(example, loaded.predict(None, example))
         target = Path(d) / "policy"
-        mlflow.pyfunc.save_model(
-            path=str(target),
-            python_model=str(MODEL_CODE),  # models from code: no pickled object
-            artifacts=artifacts,
-            signature=signature,
-            input_example=example,
-            pip_requirements=REQUIREMENTS,
-        )
+        save_calibrated_policy(target, agent_zip, calibrator_dir, info, example)
         client.log_artifacts(run_id, str(target), "policy")
         model = Model.load(target)
         model.run_id, model.artifact_path = run_id, "policy"

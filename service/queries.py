@@ -14,6 +14,7 @@ import pandas as pd
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
+from ccalib.stats import any_policy_filter
 from service.artefacts import ArtefactStore
 from service.models import Agent, Calibrator, Evaluation, ExperimentJob, Job, Ratio
 from service.store import Store
@@ -51,7 +52,12 @@ def ratios_frame(store: Store, experiment_id: int) -> pd.DataFrame:
         return pd.DataFrame([{c: getattr(r, c) for c in cols} for r in rows], columns=cols)
 
 
-def agents_frame(store: Store, experiment_id: int, threshold: float) -> pd.DataFrame:
+def agents_frame(
+    store: Store, experiment_id: int, threshold: float, nominal: float | None = None
+) -> pd.DataFrame:
+    """One row per trained agent of the experiment; ``kept`` by the seed filter: the agent's
+    nominal screening return >= ``threshold``, or with ``nominal`` (``seed_filter:
+    any_policy``) any policy's mean evaluation return at shift value ``nominal``."""
     with store.session() as s:
         keys = select(ExperimentJob.job_key).where(ExperimentJob.experiment_id == experiment_id)
         rows = s.scalars(
@@ -69,8 +75,33 @@ def agents_frame(store: Store, experiment_id: int, threshold: float) -> pd.DataF
             }
             for a in rows
         ]
+        if nominal is not None:
+            kept, _ = any_policy_filter(_nominal_means(s, experiment_id, nominal), threshold)
+            for row in data:
+                row["kept"] = row["agent_key"] in set(kept)
     columns = ["algo", "seed", "nominal_return", "kept", "train_seconds", "agent_key"]
     return pd.DataFrame(data, columns=[*columns, "environment"])
+
+
+def _nominal_means(session: Session, experiment_id: int, nominal: float) -> dict[str, list[float]]:
+    """``{agent key: the mean returns of its policies at shift value nominal}``."""
+    links = experiment_links(session, experiment_id)
+    q = select(Evaluation).where(
+        Evaluation.job_key.in_([k for k, v in links.items() if not v.skipped]),
+        Evaluation.shift_value.between(nominal - 1e-9, nominal + 1e-9),
+    )
+    out: dict[str, list[float]] = {}
+    for e in session.scalars(q):
+        out.setdefault(e.agent_key, []).append(e.mean_return)
+    return out
+
+
+def kept_agent_keys(
+    store: Store, experiment_id: int, threshold: float, nominal: float | None
+) -> set[str]:
+    """The keys of the agents :func:`agents_frame` keeps."""
+    frame = agents_frame(store, experiment_id, threshold, nominal)
+    return set(frame.loc[frame["kept"].astype(bool), "agent_key"])
 
 
 def evaluations_frame(store: Store, experiment_id: int) -> pd.DataFrame:
@@ -143,10 +174,12 @@ def job_failures(store: Store, experiment_id: int) -> list[tuple[str, str, str]]
         return [(j.kind, j.key, j.error or "") for j in rows]
 
 
-def kept_agents(store: Store, experiment_id: int, threshold: float, algo: str) -> pd.DataFrame:
+def kept_agents(
+    store: Store, experiment_id: int, threshold: float, algo: str, nominal: float | None = None
+) -> pd.DataFrame:
     """The experiment's ``algo`` agents that pass the seed filter, by seed (same columns as
     :func:`agents_frame`)."""
-    frame = agents_frame(store, experiment_id, threshold)
+    frame = agents_frame(store, experiment_id, threshold, nominal)
     return frame[(frame["algo"] == algo) & frame["kept"]].sort_values("seed")
 
 
@@ -183,3 +216,24 @@ def calibrator_input(store: Store, art: ArtefactStore, calibrator_key: str) -> d
             "params": cal.params,
             "files": art.read_dir(cal.artefact_uri),
         }
+
+
+def finished_jobs(session: Session) -> list[tuple[str, str, dict[str, Any], float]]:
+    """(key, kind, payload, seconds) of every done job that ran as one Ray task: the cost
+    model's measurements (service/costs.py). An evaluation job split along its grid records no
+    worker pid, and its wall time is not its CPU time: it is left out."""
+    rows = session.execute(
+        select(Job.key, Job.kind, Job.payload, Job.duration_s).where(
+            Job.status == "done", Job.duration_s.is_not(None), Job.worker_pid.is_not(None)
+        )
+    ).all()
+    return [(k, kind, p, float(d)) for k, kind, p, d in rows]
+
+
+def done_keys(session: Session, keys: list[str]) -> set[str]:
+    """Which of ``keys`` are done jobs (asked 500 at a time: SQL's bound-parameter limits)."""
+    done: set[str] = set()
+    for i in range(0, len(keys), 500):
+        part = keys[i : i + 500]
+        done |= set(session.scalars(select(Job.key).where(Job.key.in_(part), Job.status == "done")))
+    return done

@@ -132,9 +132,12 @@ def record_evaluate(
 RECORDERS = {"train": record_train, "calibrate": record_calibrate, "evaluate": record_evaluate}
 
 
-def refresh_ratios(store: Store, experiment_id: int, r_min: float) -> int:
+def refresh_ratios(
+    store: Store, experiment_id: int, r_min: float, kept: set[str] | None = None
+) -> int:
     """(Re)compute the per-seed improvement ratios of every calibrated evaluation of the
-    experiment whose uncalibrated counterpart is done. Idempotent. Returns the row count."""
+    experiment whose uncalibrated counterpart is done, for the agents in ``kept`` (None: every
+    agent whose jobs the seed filter did not skip). Idempotent. Returns the row count."""
     from ccalib.stats import improvement_ratio
 
     with store.session() as s:
@@ -147,6 +150,8 @@ def refresh_ratios(store: Store, experiment_id: int, r_min: float) -> int:
         for e in evals:
             base = uncal.get((e.agent_key, e.shift_value))
             if e.calibrator_key is None or base is None or e.agent_key not in agents:
+                continue
+            if kept is not None and e.agent_key not in kept:
                 continue
             agent = agents[e.agent_key]
             label = links[e.calibrator_key].label if e.calibrator_key in links else None

@@ -23,15 +23,17 @@ import ray
 from sqlalchemy import select
 
 from service.artefacts import ArtefactStore
+from service.chunks import chunk_widths
 from service.leases import SharedJobs
 from service.models import Agent, Job
 from service.planner import plan
-from service.queries import calibrator_input, model_input
+from service.queries import calibrator_input, kept_agent_keys, model_input
 from service.results import RECORDERS, refresh_ratios
 from service.retry import Retrier
 from service.spec import ExperimentSpec
 from service.store import BLOCKED, DONE, FAILED, PENDING, RUNNING, Store, driver_id
 from workers.remote import remote_functions
+from workers.tasks import grid_chunks
 
 log = logging.getLogger("ccalib.scheduler")
 
@@ -194,6 +196,8 @@ class Driver:
         self.retry = retrier or Retrier()
         self._remote: dict[str, Any] | None = None
         self._objects: OrderedDict[str, Any] = OrderedDict()  # key -> ObjectRef (LRU)
+        self._imports: dict[str, bytes] = {}  # sha256 -> a model-provided agent's zip
+        self._parts: dict[Any, list[Any]] = {}  # merge ref -> its chunks' refs
 
     # ---- inputs through the object store ----
 
@@ -214,17 +218,27 @@ class Driver:
         return self._put(f"cal:{cal_key}", lambda: calibrator_input(self.store, self.art, cal_key))
 
     @_retried  # inputs are read from the store before the task is submitted
-    def _submit(self, job: Job) -> Any:
+    def _submit(self, job: Job, chunks: int = 1) -> Any:
+        """The job's Ray task; an evaluation job in ``chunks`` > 1 tasks along its shift grid,
+        joined by a ``merge`` task whose result is the whole job's (service/chunks.py)."""
         assert self._remote is not None
         fn = self._remote[job.kind]
         p = job.payload
+        if job.kind == "train" and "model" in p:  # a model-provided agent: its bytes go along
+            sha = p["model"]["sha256"]
+            return fn.remote(p, self._put(f"import:{sha}", lambda: self._imports[sha]))
         if job.kind == "train":
             return fn.remote(p)
         model = self._model_input(p["agent"])
         if job.kind == "calibrate":
             return fn.remote(p, model)
         cal = self._calibrator_input(p["calibrator"]) if p["calibrator"] else None
-        return fn.remote(p, model, cal)
+        if chunks == 1:
+            return fn.remote(p, model, cal)
+        parts = [fn.remote(p, model, cal, i) for i in grid_chunks(len(p["values"]), chunks)]
+        ref = self._remote["merge"].remote(*parts)
+        self._parts[ref] = parts
+        return ref
 
     # ---- the store, retried (docs/architecture.md#when-the-database-goes-away) ----
 
@@ -259,6 +273,8 @@ class Driver:
 
     def run(self, spec: ExperimentSpec) -> RunSummary:
         start = time.monotonic()
+        # the bytes of model-provided agents, read when the spec was (by their sha256)
+        self._imports = {m.sha256: m.blob for m in spec.imported_models()}
         exp_id = self._db(
             self.store.register_experiment,
             spec.name,
@@ -279,15 +295,21 @@ class Driver:
         if self._remote is None:
             self._remote = remote_functions()
         in_flight: dict[Any, Job] = {}
+        width: dict[Any, int] = {}  # Ray tasks (CPUs) of each in-flight job
         capacity = self.max_in_flight or cluster_cpus()
         last_beat = time.monotonic()
         try:
             while True:
                 self._take_in(spec, exp_id, shared)
-                if len(in_flight) < capacity:
-                    for job in self._ready(exp_id, capacity - len(in_flight), in_flight.values()):
+                free = capacity - sum(width.values())
+                if free > 0:
+                    ready = self._ready(exp_id, free, in_flight.values())
+                    shape = [(j.kind, len(j.payload.get("values", ()))) for j in ready]
+                    widths = chunk_widths(shape, free, spec.evaluation.chunks)
+                    for job, n in zip(ready, widths, strict=True):
                         if self._claim(job):
-                            in_flight[self._submit(job)] = job
+                            ref = self._submit(job, n)
+                            in_flight[ref], width[ref] = job, n
                 self._progress(summary, exp_id, in_flight)
                 if not in_flight:
                     if not self._db(shared.held_elsewhere):
@@ -301,6 +323,8 @@ class Driver:
                 summary.waiting_seconds += time.monotonic() - waited
                 for ref in done:
                     job = in_flight.pop(ref)
+                    width.pop(ref)
+                    self._parts.pop(ref, None)
                     self._collect(spec, exp_id, job, ref, summary)
                     shared.recorded(job.key)
                 if time.monotonic() - last_beat > self.lease_s / 4:
@@ -313,7 +337,8 @@ class Driver:
                     last_beat = time.monotonic()
         finally:
             for ref in in_flight:
-                ray.cancel(ref, force=False)
+                for task in (ref, *self._parts.pop(ref, ())):
+                    ray.cancel(task, force=False)
         summary.counts = self._db(self.store.status_counts, exp_id)
         summary.seconds = time.monotonic() - start
         status = "done" if summary.ok else ("failed" if summary.complete else "incomplete")
@@ -380,7 +405,7 @@ class Driver:
         if job.kind == "train":
             self._apply_seed_filter(spec, exp_id, [job.key])
         if job.kind == "evaluate":
-            self._db(refresh_ratios, self.store, exp_id, spec.r_min())
+            self._db(self._refresh_ratios, spec, exp_id)
         if self.tracker is not None:  # its tracking_runs rows live in the results database
             self._db(self.tracker.log_job, exp_id, spec, job.key)
 
@@ -388,6 +413,13 @@ class Driver:
         log.error("job %s %s failed: %s", job.kind, job.key[:12], message)
         summary.failed.append((job.key, message))
         self._db(self.store.block_dependants, job.key)
+
+    def _refresh_ratios(self, spec: ExperimentSpec, exp_id: int) -> None:
+        nominal = spec.filter_nominal()
+        kept = None
+        if nominal is not None:
+            kept = kept_agent_keys(self.store, exp_id, spec.threshold(), nominal)
+        refresh_ratios(self.store, exp_id, spec.r_min(), kept)
 
     @_retried
     def _apply_seed_filter(self, spec: ExperimentSpec, exp_id: int, train_keys: list[str]) -> None:
@@ -399,10 +431,12 @@ class Driver:
             agents = {
                 a.job_key: a for a in s.scalars(select(Agent).where(Agent.job_key.in_(train_keys)))
             }
+        # the any_policy filter needs every seed's evaluations: nothing is skipped
+        screened = spec.agents.seed_filter == "uncalibrated"
         for key, agent in agents.items():
             # every calibrate and evaluate job of an agent has its train job as a parent
             deps = sorted(k for k, ps in parents.items() if key in ps)
-            self.store.set_skipped(exp_id, deps, agent.nominal_return < threshold)
+            self.store.set_skipped(exp_id, deps, screened and agent.nominal_return < threshold)
 
     @_retried
     def _catch_up(self, spec: ExperimentSpec, exp_id: int, only: Any = None) -> None:
@@ -415,7 +449,7 @@ class Driver:
             if j.status == DONE and (only is None or j.key in only)
         ]
         self._apply_seed_filter(spec, exp_id, [j.key for j in done if j.kind == "train"])
-        refresh_ratios(self.store, exp_id, spec.r_min())
+        self._refresh_ratios(spec, exp_id)
         if self.tracker is not None:
             for job in sorted(done, key=lambda j: KIND_ORDER[j.kind]):
                 self.tracker.log_job(exp_id, spec, job.key)

@@ -20,6 +20,7 @@ import yaml
 from pydantic import (
     BaseModel,
     Field,
+    PrivateAttr,
     TypeAdapter,
     ValidationError,
     field_validator,
@@ -27,8 +28,10 @@ from pydantic import (
 )
 
 from ccalib.envs import ENV_IDS, PHYSICS_MODES
+from service.imports import ImportedModel, ModelSource, byo_checks, is_builtin, load_models
 from service.keys import canonical_json as canonical_json  # re-exported for the sweeps
 from service.keys import content_key
+from service.protocol import expand_protocol
 from service.spec_errors import location, message
 from service.spec_methods import (  # re-exported: the method models are part of the spec
     METHOD_SPECS as METHOD_SPECS,
@@ -40,6 +43,7 @@ from service.spec_methods import MethodSpec as MethodSpec
 from service.spec_methods import error_detail as _error
 from service.spec_methods import method_label as method_label
 from service.spec_methods import validate_method as validate_method
+from service.spec_randomise import RandomiseSpec, randomise_checks
 
 
 class SpecError(ValueError):
@@ -73,6 +77,15 @@ class AgentsSpec(Strict):
     """Greedy episodes of the nominal screening that threshold applies to."""
     determinism: Literal["machine", "portable"] = "machine"
     """machine: bitwise reproducible on one machine; portable: generic CPU kernels (slower)."""
+    models: list[ModelSource] | None = Field(default=None, min_length=1)
+    """Model-provided agents instead of training (SB3 DQN zips: path or MLflow uri)."""
+    seed_filter: Literal["uncalibrated", "any_policy"] = "uncalibrated"
+    """uncalibrated: keep a seed iff its agent's nominal screening return >= threshold;
+    any_policy (the thesis notebook): iff any policy's mean evaluation return at the nominal
+    shift value >= threshold (every seed is then calibrated and evaluated)."""
+    randomise: RandomiseSpec | None = None
+    """Domain randomisation of training: {param, low, high}, uniform per episode (the
+    nominal screening stays nominal)."""
 
     @field_validator("seeds")
     @classmethod
@@ -142,7 +155,9 @@ class ShiftSpec(Strict):
     """The shifted physics parameter and its grid."""
 
     param: str | None = None
-    """The shifted parameter (default: the one the thesis shifts for the env)."""
+    """The shifted parameter (default: the thesis one); another env: an attribute of it."""
+    kwarg: str | None = None
+    """Instead of param: a constructor keyword of the env, made anew per value."""
     values: Literal["thesis"] | list[float] | GridRange = "thesis"
     """thesis (the thesis grid), a list of values, or {start, stop, num}."""
 
@@ -164,6 +179,16 @@ class EvaluationSpec(Strict):
     shift: ShiftSpec = Field(default_factory=ShiftSpec)
     r_min: float | None = None
     """The return floor of the improvement ratio (default: thesis Table B.3)."""
+    pairing: Literal["paired", "unpaired"] = "paired"
+    """paired: every policy runs the same episodes; unpaired (the thesis code): each policy
+    its own (service.planner.UNPAIRED_SEED_STRIDE)."""
+    below_r_min: Literal["exclude", "keep"] = "exclude"
+    """exclude: a ratio whose mean return is below r_min is flagged and left out of the
+    statistics; keep (the thesis notebook): divided as it is and used."""
+    chunks: Annotated[int, Field(ge=1, le=10_000)] | Literal["auto"] = 1
+    """Ray tasks per evaluation job, each a contiguous part of the shift grid (at most one per
+    shift value; same seeds, same result): an int, or auto (split while the cluster has more
+    free CPUs than runnable jobs). Never part of a job's key (docs/scaling.md)."""
 
 
 class ReportSpec(Strict):
@@ -175,6 +200,9 @@ class ReportSpec(Strict):
     """Confidence level."""
     seed: int = 0
     """Bootstrap seed."""
+    thesis_interval: bool = False
+    """Also report the headline interval as the thesis computed it: the mean of the per-shift
+    CI bounds (not a confidence interval of the headline)."""
 
 
 class ExperimentSpec(Strict):
@@ -182,31 +210,84 @@ class ExperimentSpec(Strict):
 
     name: str = Field(min_length=1, max_length=200, pattern=r"^[A-Za-z0-9][A-Za-z0-9_.\-]*$")
     """The experiment's name: letters, digits, _ . - (max 200)."""
-    env: str = Field(json_schema_extra={"enum": list(ENV_IDS)})  # checked by _env
-    """The gymnasium env id."""
+    env: str = Field(json_schema_extra={"examples": list(ENV_IDS)})  # checked semantically
+    """The gymnasium env id: a built-in one, or any registered (see env_module)."""
+    env_module: str | None = None
+    """A module to import first, which registers the env id with gymnasium."""
+    env_kwargs: dict[str, Any] = Field(default_factory=dict)
+    """Constructor keywords: gymnasium.make(env, **env_kwargs) is the nominal env."""
+    protocol: Literal["ccalib", "reference"] = "ccalib"
+    """reference: set every thesis-code choice the spec does not set itself
+    (docs/reference-protocol.md); ccalib: ccalib's defaults."""
     physics: Literal[*PHYSICS_MODES] = "consistent"  # type: ignore[valid-type]
     """consistent, or reference: the thesis code's setattr-only shift."""
     agents: AgentsSpec = Field(default_factory=AgentsSpec)
     calibration: CalibrationSpec
     evaluation: EvaluationSpec = Field(default_factory=EvaluationSpec)
     report: ReportSpec = Field(default_factory=ReportSpec)
+    _models: list[ImportedModel] | None = PrivateAttr(default=None)
 
-    @field_validator("env")
+    @model_validator(mode="before")
     @classmethod
-    def _env(cls, v: str) -> str:
-        if v not in ENV_IDS:
-            raise ValueError(f"unknown env {v!r}; allowed: {', '.join(ENV_IDS)}")
-        return v
+    def _protocol(cls, data: Any) -> Any:
+        return expand_protocol(data)
+
+    @model_validator(mode="after")
+    def _nominal_in_grid(self) -> ExperimentSpec:
+        if self.agents.seed_filter == "any_policy" and self.nominal_index() is None:
+            raise ValueError(
+                f"agents.seed_filter any_policy needs the nominal value of "
+                f"{self.shift_param()} ({self.nominal_value()}) in the shift grid"
+            )
+        return self
 
     # ---- resolved views (defaults that depend on the env) ----
 
     def shift_param(self) -> str:
         from ccalib.envs import SHIFTS
 
-        return self.evaluation.shift.param or SHIFTS[self.env].param
+        s = self.evaluation.shift
+        return s.kwarg or s.param or SHIFTS[self.env].param
+
+    def env_ref(self, evaluation: bool = False) -> Any:
+        """The env as ccalib.envs takes it (a built-in id or a GymEnv); with ``evaluation``,
+        with the shift's kind (a keyword shift rebuilds the env)."""
+        from ccalib.envs import env_ref
+
+        kind = "kwarg" if evaluation and self.evaluation.shift.kwarg else "attribute"
+        return env_ref(self.env, self.env_kwargs, self.env_module, kind)
+
+    def imported_models(self) -> list[ImportedModel]:
+        """The model files' bytes, read once (:class:`SpecError` if unreadable now)."""
+        if self.agents.models is not None and self._models is None:
+            models, errors = load_models(self.agents.models, self.env_ref())
+            if errors:
+                raise SpecError(errors, self.name)
+            self._models = models
+        return self._models or []
 
     def shift_values(self) -> list[float]:
         return shift_grid(self.env, self.evaluation.shift.values)
+
+    def nominal_value(self) -> float | None:
+        """The nominal value of the shifted parameter (None if the env does not say)."""
+        from ccalib.envs import PARAMETERS
+
+        spec = PARAMETERS.get(self.env, {}).get(self.shift_param())
+        return None if spec is None else float(spec.nominal)
+
+    def nominal_index(self) -> int | None:
+        """The index of the nominal value in the shift grid, or None."""
+        nominal = self.nominal_value()
+        if nominal is None:
+            return None
+        hits = [i for i, v in enumerate(self.shift_values()) if abs(v - nominal) <= 1e-9]
+        return hits[0] if hits else None
+
+    def filter_nominal(self) -> float | None:
+        """The nominal value the any_policy seed filter reads evaluations at (None for the
+        uncalibrated filter, which reads the agent's nominal screening)."""
+        return self.nominal_value() if self.agents.seed_filter == "any_policy" else None
 
     def threshold(self) -> float:
         from ccalib.agents import REWARD_THRESHOLDS
@@ -227,7 +308,11 @@ class ExperimentSpec(Strict):
 
 
 KEYED_WHEN_GIVEN: dict[str, frozenset[str]] = {
-    "AgentsSpec": frozenset({"determinism"}),
+    "ExperimentSpec": frozenset({"protocol", "env_module", "env_kwargs"}),
+    "AgentsSpec": frozenset({"determinism", "seed_filter", "models", "randomise"}),
+    "ShiftSpec": frozenset({"kwarg"}),
+    "EvaluationSpec": frozenset({"pairing", "below_r_min", "chunks"}),
+    "ReportSpec": frozenset({"thesis_interval"}),
 }
 """Per spec model, the fields added after the first release: left out of the spec hash when at
 their default. A new field goes here (tests/service/test_content_keys.py pins the hashes)."""
@@ -339,13 +424,28 @@ def _shift_checks(env: str, param: ShiftSpec | None, grid: ShiftSpec | None) -> 
     return errors
 
 
+def _byo_shift(env: Any, evaluation: Any) -> tuple[ShiftSpec | None, list[float] | None]:
+    """The shift's param / kwarg (None if invalid) and its explicit grid (None if invalid or
+    ``thesis``), for :func:`service.imports.byo_checks`."""
+    raw = evaluation.get("shift", {}) if isinstance(evaluation, Mapping) else None
+    shift = _part(ShiftSpec, raw, ("param", "kwarg"))
+    grid = _part(ShiftSpec, raw, ("values",))
+    if grid is None or grid.values == "thesis" or not isinstance(env, str):
+        return shift, None
+    return shift, shift_grid(env, grid.values)
+
+
 def _semantic_checks(data: Mapping[str, Any]) -> _Errors:
     """Checks that need the library's knowledge of envs, agents and methods, read from the raw
     mapping: each runs when its own inputs are valid, whatever else in the spec is not, so its
     errors are reported together with pydantic's."""
     errors = _calibration_checks(data.get("calibration"))
     env = data.get("env")
-    if not isinstance(env, str) or env not in ENV_IDS:
+    byo_shift, byo_values = _byo_shift(env, data.get("evaluation"))
+    errors += byo_checks(data, byo_shift, byo_values)
+    builtin = isinstance(env, str) and is_builtin(env, data, byo_shift)
+    errors += randomise_checks(env, builtin, data.get("agents", {}))
+    if not isinstance(env, str) or not builtin:
         return errors
     agents = _part(AgentsSpec, data.get("agents", {}), ("algos", "preset", "overrides"))
     if agents is not None:
@@ -362,6 +462,7 @@ def parse_spec(data: Any, source: str = "spec") -> ExperimentSpec:
     the semantic checks whose inputs are valid."""
     if not isinstance(data, dict):
         raise SpecError([("(root)", "the spec must be a YAML mapping")], source)
+    data = expand_protocol(data)
     errors: _Errors = []
     try:
         spec = ExperimentSpec.model_validate(data)
@@ -370,6 +471,7 @@ def parse_spec(data: Any, source: str = "spec") -> ExperimentSpec:
     errors += [e for e in _semantic_checks(data) if e not in errors]
     if errors:
         raise SpecError(errors, source)
+    spec.imported_models()  # model files are read now, relative to the current directory
     return spec
 
 

@@ -226,7 +226,8 @@ class Tracker:
         series["nominal_return"] = [(0, agent.nominal_return)]
         series["train_seconds"] = [(0, agent.train_seconds)]
         self._metrics(run, series, self._job_run(key)[1])
-        self.client.set_tag(run, "ccalib.kept", str(agent.nominal_return >= spec.threshold()))
+        if spec.agents.seed_filter == "uncalibrated":  # any_policy decides after evaluation
+            self.client.set_tag(run, "ccalib.kept", str(agent.nominal_return >= spec.threshold()))
         self.client.log_artifact(run, str(self.art.path(agent.model_uri)), "model")
         self._finish(exp_id, key, run)
         return run
@@ -253,22 +254,22 @@ class Tracker:
             run, {**numeric, "fit_seconds": [(0, cal.fit_seconds)]}, self._job_run(key)[1]
         )
         self.client.log_artifacts(run, str(self.art.path(cal.artefact_uri)), "calibrator")
-        self._log_policy(run, cal)
+        self._log_policy(run, cal, spec)
         self._finish(exp_id, key, run)
         return run
 
-    def _log_policy(self, run: str, cal: Calibrator) -> None:
+    def _log_policy(self, run: str, cal: Calibrator, spec: ExperimentSpec) -> None:
         """The calibrated policy as a deployable pyfunc model (service.pyfunc)."""
-        from ccalib.envs import make_env
-        from service.pyfunc import log_calibrated_policy
+        from service.pyfunc import example_observations, log_calibrated_policy
 
         with self.store.session() as s:
             agent = s.get(Agent, cal.agent_key)
             assert agent is not None
-        env = make_env(agent.env)
-        example = np.stack([env.reset(seed=i)[0] for i in range(4)]).astype(np.float32)
-        env.close()
+        env = spec.env_ref()
+        example = example_observations(env)
         info = {"env": agent.env, "algo": agent.algo, "method": cal.method, "params": cal.params}
+        if not isinstance(env, str):
+            info["loader"] = "sb3-dqn"  # any SB3 DQN zip, not checked against a built-in env
         log_calibrated_policy(
             self.client, run, self.art.path(agent.model_uri), self.art.path(cal.artefact_uri),
             info, example,

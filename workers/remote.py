@@ -7,7 +7,7 @@ from typing import Any
 
 import ray
 
-from workers.tasks import run_calibrate, run_evaluate, run_train
+from workers.tasks import merge_chunks, run_calibrate, run_evaluate, run_train
 
 # one CPU per job and torch one thread per job: the scheduler keeps one job per core
 RESOURCES: dict[str, dict[str, Any]] = {
@@ -36,7 +36,8 @@ def remote_functions(max_retries: int = 3) -> dict[str, Any]:
     times; an exception raised by the job itself is deterministic and is not retried.
 
     No per-task ``runtime_env``: tasks inherit the job's (a submitted job's working dir), and
-    Ray sets ``OMP_NUM_THREADS`` to the task's CPUs; each job also pins torch to one thread."""
+    Ray sets ``OMP_NUM_THREADS`` to the task's CPUs; each job also pins torch to one thread.
+    ``merge`` (no CPU) joins the chunks of an evaluation job run split along its shift grid."""
     return {
         kind: ray.remote(
             max_retries=max_retries,
@@ -44,4 +45,4 @@ def remote_functions(max_retries: int = 3) -> dict[str, Any]:
             **RESOURCES[kind],
         )(_traced(fn))
         for kind, fn in FUNCTIONS.items()
-    }
+    } | {"merge": ray.remote(num_cpus=0, max_retries=max_retries)(merge_chunks)}

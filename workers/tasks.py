@@ -15,6 +15,8 @@ import numpy as np
 
 NOMINAL_SEED_OFFSET = 1_000_003  # nominal screening episodes never share seeds with evaluation
 COVERAGE_SEED_OFFSET = 2_000_003  # fresh transitions for the coverage check
+BOUNDS_SEED_OFFSET = 3_000_003  # CC-DISC grid_bounds: episodes (separate greedy episodes)
+AUTO_FALLBACK_SEED_OFFSET = 4_000_037  # fallback: auto (held-out nominal episodes)
 
 
 def _one_thread() -> None:
@@ -23,26 +25,69 @@ def _one_thread() -> None:
     torch.set_num_threads(1)
 
 
-def _agent(model: dict[str, Any]) -> Any:
-    from ccalib.agents import TrainedAgent
+def _env(payload: dict[str, Any], shift: bool = False) -> Any:
+    """The payload's env: a built-in id, or a :class:`ccalib.envs.GymEnv` when the payload
+    has ``env_kwargs``, ``env_module`` or (an evaluation's, with ``shift``) ``shift_kind``."""
+    from ccalib.envs import env_ref
 
+    kind = payload.get("shift_kind", "attribute") if shift else "attribute"
+    return env_ref(payload["env"], payload.get("env_kwargs"), payload.get("env_module"), kind)
+
+
+def _agent(model: dict[str, Any], env: Any = None) -> Any:
+    """The agent of ``model``: ccalib's loader for a built-in env, any SB3 DQN zip for a
+    :class:`ccalib.envs.GymEnv` (``env``)."""
+    from ccalib.agents import TrainedAgent
+    from ccalib.agents.imported import load_imported
+
+    if env is not None and not isinstance(env, str):
+        return load_imported(model["bytes"])
     return TrainedAgent.from_bytes(
         model["bytes"], model["env"], model["algo"], seed=model["seed"], hparams=model["hparams"]
     )
 
 
+def _nominal(env: Any) -> tuple[str | None, float]:
+    """(param, value) of the env's nominal setting: (None, 0.0) for an env without shifts."""
+    from ccalib.envs import SHIFTS
+
+    nominal = SHIFTS[env] if isinstance(env, str) else None
+    return (None, 0.0) if nominal is None else (nominal.param, nominal.nominal)
+
+
+def _nominal_return(q_fn: Any, env: Any, payload: dict[str, Any]) -> float:
+    """Mean greedy return over the nominal screening episodes (the seed filter's number)."""
+    from ccalib.evaluation import evaluate, greedy
+
+    param, value = _nominal(env)
+    returns = evaluate(
+        greedy(q_fn),
+        env,
+        param=param,
+        values=[value],
+        episodes=payload["nominal_episodes"],
+        seed=NOMINAL_SEED_OFFSET + payload["seed"],
+        physics=payload["physics"],
+    )
+    return float(returns.mean())
+
+
 # ---- the three job kinds ----
 
 
-def run_train(payload: dict[str, Any]) -> dict[str, Any]:
+def run_train(payload: dict[str, Any], model_bytes: bytes | None = None) -> dict[str, Any]:
     """Train one agent and screen it on the nominal env (the seed filter's number).
 
     ``payload["determinism"] == "portable"`` (absent: ``machine``) trains and screens in a
     fresh process with portable CPU kernels (:mod:`ccalib.agents.determinism`). The result's
     ``environment`` is the training process's (:func:`ccalib.agents.environment.environment`).
+    A payload with ``model`` (``{"sha256": ...}``) is a model-provided agent: ``model_bytes``
+    are screened instead of trained (:func:`screen_imported`).
     """
     from ccalib.agents.determinism import check_determinism, run_portable
 
+    if "model" in payload:
+        return screen_imported(payload, model_bytes)
     mode = payload.get("determinism", "machine")
     check_determinism(mode)
     if mode == "portable":
@@ -54,30 +99,41 @@ def train_and_screen(payload: dict[str, Any]) -> dict[str, Any]:
     """:func:`run_train`'s work in this process, with this process's CPU kernels."""
     from ccalib.agents import train
     from ccalib.agents.environment import environment
-    from ccalib.envs import SHIFTS, make_env
-    from ccalib.evaluation import evaluate, greedy
+    from ccalib.agents.randomise import Randomise
+    from ccalib.envs import make_env
 
     _one_thread()
     env_id, physics = payload["env"], payload["physics"]
+    randomise = Randomise(**payload["randomise"]) if "randomise" in payload else None
     agent = train(
         env_id, payload["algo"], payload["seed"], payload["hparams"], physics=physics,
-        env_factory=make_env,
-    )  # fmt: skip
-    shift = SHIFTS[env_id]
-    nominal = evaluate(
-        greedy(agent.q_fn()),
-        env_id,
-        param=shift.param,
-        values=[shift.nominal],
-        episodes=payload["nominal_episodes"],
-        seed=NOMINAL_SEED_OFFSET + payload["seed"],
-        physics=physics,
-    )
+        env_factory=make_env, randomise=randomise,
+    )  # fmt: skip  # the nominal screening below stays at the nominal value
     return {
         "model": agent.to_bytes(),
-        "nominal_return": float(nominal.mean()),
+        "nominal_return": _nominal_return(agent.q_fn(), env_id, payload),
         "curve": {k: [(int(s), float(v)) for s, v in pts] for k, pts in agent.curve.items()},
         "train_seconds": float(agent.train_seconds),
+        "environment": environment(),
+    }
+
+
+def screen_imported(payload: dict[str, Any], model_bytes: bytes | None) -> dict[str, Any]:
+    """A model-provided agent: check its bytes are the payload's (``model.sha256``) and screen
+    it on the nominal env; the result has a training's shape (no curve, zero seconds)."""
+    from ccalib.agents.environment import environment
+    from ccalib.agents.imported import load_imported, sha256
+
+    _one_thread()
+    if model_bytes is None or sha256(model_bytes) != payload["model"]["sha256"]:
+        raise ValueError(f"model bytes do not have the sha256 {payload['model']['sha256']}")
+    return {
+        "model": model_bytes,
+        "nominal_return": _nominal_return(
+            load_imported(model_bytes).q_fn(), _env(payload), payload
+        ),
+        "curve": {},
+        "train_seconds": 0.0,
         "environment": environment(),
     }
 
@@ -85,21 +141,43 @@ def train_and_screen(payload: dict[str, Any]) -> dict[str, Any]:
 def run_calibrate(payload: dict[str, Any], model: dict[str, Any]) -> dict[str, Any]:
     """Observe the agent in the nominal env and fit one calibrator."""
     from ccalib.calibration import collect_transitions, coverage
+    from ccalib.calibration.ccdisc import CCDisc
+    from ccalib.calibration.collect import bound_states
     from ccalib.calibration.registry import calibrator_to_files, make_calibrator
 
     _one_thread()
-    agent = _agent(model)
+    env = _env(payload)
+    agent = _agent(model, env)
     q_fn = agent.q_fn()
     transitions = collect_transitions(
-        q_fn, payload["env"], payload["transitions"], payload["seed"], physics=payload["physics"]
+        q_fn, env, payload["transitions"], payload["seed"], physics=payload["physics"]
     )
     calibrator = make_calibrator(payload["method"], payload["params"])
+    if isinstance(calibrator, CCDisc) and calibrator.bound_episodes_needed:
+        calibrator.use_bound_states(
+            bound_states(
+                q_fn, env, calibrator.bound_episodes_needed,
+                payload["seed"] + BOUNDS_SEED_OFFSET, physics=payload["physics"],
+            )
+        )  # fmt: skip
+    if getattr(calibrator, "features", "state") == "embedding":  # CC-NN in the learned space
+        from ccalib.agents import hidden_layers
+
+        calibrator.use_embedding(hidden_layers(agent.model))  # type: ignore[attr-defined]
     start = time.perf_counter()
     calibrator.fit(transitions, q_fn, payload["gamma"])
+    if getattr(calibrator, "fallback", None) == "auto":  # held-out nominal episodes only
+        from ccalib.calibration.fallback_auto import select_fallback
+
+        select_fallback(
+            calibrator, q_fn, env, *_nominal(env),  # type: ignore[arg-type]
+            payload["seed"] + AUTO_FALLBACK_SEED_OFFSET,
+            physics=payload["physics"], gamma=payload["gamma"],
+        )  # fmt: skip
     fit_seconds = time.perf_counter() - start
     # coverage on fresh nominal transitions (thesis §5.2.6): how often y >= Q - delta
     fresh = collect_transitions(
-        q_fn, payload["env"], payload["transitions"], payload["seed"] + COVERAGE_SEED_OFFSET,
+        q_fn, env, payload["transitions"], payload["seed"] + COVERAGE_SEED_OFFSET,
         physics=payload["physics"],
     )  # fmt: skip
     report = coverage(calibrator, fresh, q_fn, payload["gamma"])
@@ -123,25 +201,35 @@ def run_calibrate(payload: dict[str, Any], model: dict[str, Any]) -> dict[str, A
 
 
 def run_evaluate(
-    payload: dict[str, Any], model: dict[str, Any], calibrator: dict[str, Any] | None
+    payload: dict[str, Any],
+    model: dict[str, Any],
+    calibrator: dict[str, Any] | None,
+    grid_index: list[int] | None = None,
 ) -> dict[str, Any]:
-    """Evaluate one policy (the agent, calibrated or not) over the shift grid, paired episodes."""
+    """Evaluate one policy (the agent, calibrated or not) over the shift grid, paired episodes.
+
+    ``grid_index``: only these indices of ``payload["values"]`` (one chunk of the job, with
+    the full grid's episode seeds); :func:`merge_chunks` of all chunks is the whole job's result.
+    """
     from ccalib.calibration.registry import calibrator_from_files
     from ccalib.evaluation import evaluate_q_policies
 
     _one_thread()
-    agent = _agent(model)
+    env = _env(payload, shift=True)
+    agent = _agent(model, env)
     cal = None if calibrator is None else calibrator_from_files(calibrator["files"])
+    values = payload["values"]
     result = evaluate_q_policies(
         agent.q_fn(),
         {"policy": cal},
-        payload["env"],
+        env,
         param=payload["param"],
-        values=payload["values"],
+        values=values if grid_index is None else [values[i] for i in grid_index],
         episodes=payload["episodes"],
         seed=payload["seed"],
         physics=payload["physics"],
         gamma=float(payload.get("gamma", agent.hparams.get("gamma", 0.99))),
+        grid_index=grid_index,
     )["policy"]
     return {
         "returns": np.asarray(result.returns, dtype=np.float64),
@@ -149,6 +237,28 @@ def run_evaluate(
         "action_change": np.asarray(result.action_change, dtype=np.float64),
         "fallback": np.asarray(result.fallback, dtype=np.float64),
     }
+
+
+EVALUATION_ARRAYS = ("returns", "lengths", "action_change", "fallback")  # axis 0: shift value
+
+
+def grid_chunks(n_values: int, chunks: int) -> list[list[int]]:
+    """``0..n_values-1`` in ``min(chunks, n_values)`` contiguous, near-equal runs."""
+    if n_values < 1 or chunks < 1:
+        raise ValueError(f"n_values={n_values} and chunks={chunks} must be positive")
+    return [c.tolist() for c in np.array_split(np.arange(n_values), min(chunks, n_values))]
+
+
+def merge_chunks(*parts: dict[str, Any]) -> dict[str, Any]:
+    """One evaluation result from its chunks' (in grid order): arrays concatenated along the
+    shift values. The Ray node is the first chunk's; no single worker process ran it all, so
+    ``_worker_pid`` is left out (the job's row gets none: the cost model's sign of a split job)."""
+    merged: dict[str, Any] = {k: np.concatenate([p[k] for p in parts]) for k in EVALUATION_ARRAYS}
+    if "_node_id" in parts[0]:
+        merged["_node_id"] = parts[0]["_node_id"]
+    if len(parts) == 1 and "_worker_pid" in parts[0]:
+        merged["_worker_pid"] = parts[0]["_worker_pid"]
+    return merged
 
 
 def arrays_to_npz(result: dict[str, Any]) -> bytes:

@@ -10,7 +10,14 @@ from ccalib.agents.presets import (
     resolve_hparams,
     validate_hparams,
 )
-from ccalib.agents.training import MemoryWriter, TrainedAgent, build_model, q_function, train
+from ccalib.agents.training import (
+    MemoryWriter,
+    TrainedAgent,
+    build_model,
+    hidden_layers,
+    q_function,
+    train,
+)
 
 __all__ = [
     "ALGOS",
@@ -25,6 +32,7 @@ __all__ = [
     "MemoryWriter",
     "TrainedAgent",
     "build_model",
+    "hidden_layers",
     "q_function",
     "resolve_hparams",
     "train",

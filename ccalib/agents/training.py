@@ -27,6 +27,7 @@ from stable_baselines3.common.save_util import load_from_zip_file
 
 from ccalib.agents.algorithms import ALGO_CLASSES
 from ccalib.agents.presets import _check_algo, _check_env, validate_hparams
+from ccalib.agents.randomise import Randomise, RandomisedShift, randomise_rng
 from ccalib.envs.specs import check_physics
 
 QFn = Callable[[np.ndarray], np.ndarray]
@@ -118,6 +119,32 @@ def q_function(model: DQN) -> QFn:
             )
 
     return q_fn
+
+
+def hidden_layers(model: DQN) -> list[tuple[np.ndarray, np.ndarray]]:
+    """(weight (out, in), bias (out,)) float32 arrays of every hidden Linear layer of the
+    online Q-network, for CC-NN's ``features="embedding"`` (thesis §6.2,
+    :mod:`ccalib.calibration.embedding`). ValueError unless the network is SB3's MLP: a
+    flattening feature extractor, then Linear + ReLU pairs and a final Linear."""
+    from stable_baselines3.common.torch_layers import FlattenExtractor
+
+    q_net = model.q_net
+    mods = list(getattr(q_net, "q_net", []))
+    pairs = mods[:-1]
+    ok = isinstance(getattr(q_net, "features_extractor", None), FlattenExtractor)
+    ok = ok and bool(mods) and isinstance(mods[-1], th.nn.Linear) and len(pairs) % 2 == 0
+    ok = ok and all(
+        isinstance(lin, th.nn.Linear) and isinstance(act, th.nn.ReLU)
+        for lin, act in zip(pairs[::2], pairs[1::2], strict=True)
+    )
+    if not ok:
+        raise ValueError(
+            f"features='embedding' needs an MLP Q-network (Linear + ReLU layers), got {q_net}"
+        )
+    return [
+        (lin.weight.detach().cpu().numpy().copy(), lin.bias.detach().cpu().numpy().copy())
+        for lin in pairs[::2]
+    ]
 
 
 @dataclass
@@ -274,6 +301,7 @@ def train(
     *,
     log_interval: int = 1,
     callback: BaseCallback | None = None,
+    randomise: Randomise | None = None,
 ) -> TrainedAgent:
     """Train ``algo`` on the nominal ``env_id`` for ``hparams["total_timesteps"]`` steps.
 
@@ -283,6 +311,8 @@ def train(
     builds the env (default: ``ccalib.envs.make_env`` if present, else ``gymnasium.make``).
     SB3's logger dumps every ``log_interval`` episodes into the returned ``curve``; an SB3
     ``callback`` (e.g. progress or timing) is passed to ``learn`` and must not draw randomness.
+    ``randomise``: domain randomisation (:mod:`ccalib.agents.randomise`), the parameter drawn
+    per episode from a Generator seeded by ``seed``, set with ``physics``'s setter.
     """
     _check_env(env_id)
     _check_algo(algo)
@@ -294,6 +324,8 @@ def train(
     hp = validate_hparams(hparams, algo)
     factory = env_factory if env_factory is not None else _default_env_factory
     env = factory(env_id, physics)
+    if randomise is not None:
+        env = RandomisedShift(env, env_id, randomise, randomise_rng(int(seed)), physics)
 
     writer = MemoryWriter()
     with _isolated_global_state():

@@ -4,8 +4,10 @@ Every cell (state code, action) keeps its most recent ``max_calib`` scores (time
 cell with at least ``min_calib`` of them gets the clipped conformal quantile of its scores;
 every other cell, unseen ones included, gets the fallback = the largest calibrated offset
 (gap expansion, thesis §4.5.3), or, when no cell is calibrated, the clipped conformal quantile
-of all scores. Cells are stored as sorted unique int64 keys and looked up with
-``np.searchsorted``: memory grows with the visited cells, never with bins^dims.
+of all scores. Cells are stored as sorted unique int64 keys; the offsets are looked up per
+state code, in a dense table when there are at most 4,096 (code, action) cells, else by
+``np.searchsorted`` on the calibrated codes: memory then grows with the visited cells, never
+with bins^dims.
 """
 
 from __future__ import annotations
@@ -21,16 +23,21 @@ from ccalib.calibration.checks import (
     check_bool,
     check_choice,
     check_int,
+    check_obs,
     check_quantile_mode,
     check_quantiles,
 )
 from ccalib.calibration.choices import (
+    DISC_FALLBACKS,
     DISCRETISER_KINDS,
+    GRID_BOUNDS,
     SCORE_KINDS,
     TARGET_KINDS,
     TILE_AGGREGATES,
     TREE_CRITERIA,
+    DiscFallback,
     DiscretiserKind,
+    GridBounds,
     QuantileMode,
     ScoreKind,
     TargetKind,
@@ -38,7 +45,6 @@ from ccalib.calibration.choices import (
     TreeCriterion,
 )
 from ccalib.calibration.conformal import (
-    clipped_conformal_quantile,
     grouped_conformal,
     keep_most_recent,
 )
@@ -49,9 +55,16 @@ from ccalib.calibration.discretise import (
     TreePartition,
     UniformGrid,
 )
+from ccalib.calibration.fallback import (
+    auto_meta,
+    check_auto_options,
+    check_fallback,
+    rule_value,
+)
 
 MAX_BINS = 1000
 _SENTINEL = np.iinfo(np.int64).max  # larger than every real key: searchsorted never overruns
+_DENSE_MAX_CELLS = 1 << 12  # (code, action) cells up to which the lookup table is dense
 
 
 class CCDisc(BaseCalibrator):
@@ -65,7 +78,22 @@ class CCDisc(BaseCalibrator):
     ``tree_criterion``); the options of the other discretisers are checked but unused.
     ``score``/``target``/``truncation_as_terminal``: see :mod:`ccalib.calibration.scores`.
     ``quantile``: "exact" or "reference" (docs/semantics.md#conformal-quantile).
+
+    The thesis code's details (docs/semantics.md#cc-disc-cells-and-fallback), each off by
+    default: ``grid_bounds="episodes"`` takes the grid's (and tile coding's) lo/hi from the
+    states of ``bound_episodes`` >= 1 separate greedy episodes given with
+    :meth:`use_bound_states` (:func:`~ccalib.calibration.collect.bound_states`) instead of the
+    calibration states; ``fallback_floor_zero`` floors the fallback at 0 (0 when no cell is
+    calibrated); ``drop_last_transition`` leaves the last transition out.
+
+    ``fallback`` (docs/semantics.md#fallback-rules): "max" (default), "global", a finite
+    number, or "auto" (chosen by :func:`~ccalib.calibration.fallback_auto.select_fallback`
+    on ``fallback_episodes`` >= 1 nominal episodes, within ``fallback_tolerance`` >= 0);
+    ``fallback_floor_zero`` floors whichever value the rule gives at 0.
     """
+
+    cell_offset_: np.ndarray
+    cell_calibrated_: np.ndarray
 
     def __init__(
         self,
@@ -84,6 +112,13 @@ class CCDisc(BaseCalibrator):
         max_depth: int = 6,
         min_samples_leaf: int = 50,
         tree_criterion: TreeCriterion = "median",
+        grid_bounds: GridBounds = "calibration",
+        bound_episodes: int = 50,
+        fallback_floor_zero: bool = False,
+        drop_last_transition: bool = False,
+        fallback: DiscFallback | float = "max",
+        fallback_tolerance: float = 0.01,
+        fallback_episodes: int = 100,
     ) -> None:
         self.alpha = check_alpha(alpha)
         self.bins = check_int("bins", bins, 1, MAX_BINS)
@@ -106,6 +141,17 @@ class CCDisc(BaseCalibrator):
         self.max_depth = check_int("max_depth", max_depth, 0)
         self.min_samples_leaf = check_int("min_samples_leaf", min_samples_leaf, 1)
         self.tree_criterion = check_choice("tree_criterion", tree_criterion, TREE_CRITERIA)
+        self.grid_bounds = check_choice("grid_bounds", grid_bounds, GRID_BOUNDS)
+        self.bound_episodes = check_int("bound_episodes", bound_episodes, 1)
+        self.fallback_floor_zero = check_bool("fallback_floor_zero", fallback_floor_zero)
+        self.drop_last_transition = check_bool("drop_last_transition", drop_last_transition)
+        self.fallback = check_fallback(fallback, DISC_FALLBACKS)
+        self.fallback_tolerance, self.fallback_episodes = check_auto_options(
+            fallback_tolerance, fallback_episodes
+        )
+        self.fallback_auto_: dict[str, Any] | None = None
+        self.bound_obs_: np.ndarray | None = None
+        self.n_bound_states_ = 0
         self._disc: Discretiser = self._make_discretiser()
 
     # ------------------------------------------------------------------ construction
@@ -116,18 +162,85 @@ class CCDisc(BaseCalibrator):
             return TileCoding(self.bins, self.quantiles, self.n_tilings, self.tile_aggregate)
         return TreePartition(self.max_depth, self.min_samples_leaf, self.tree_criterion)
 
+    @property
+    def bound_episodes_needed(self) -> int:
+        """How many separate greedy episodes :meth:`use_bound_states` must cover before
+        ``fit``: ``bound_episodes`` with ``grid_bounds="episodes"`` and a grid or tile
+        discretiser, else 0."""
+        if self.grid_bounds == "episodes" and self.discretiser != "tree":
+            return self.bound_episodes
+        return 0
+
+    def use_bound_states(self, obs: np.ndarray) -> CCDisc:
+        """Give the (M, obs_dim) states whose ``quantiles`` become the grid's lo/hi under
+        ``grid_bounds="episodes"`` (the thesis code's 50 greedy episodes,
+        foty-hub/msc_thesis@9374447:src/crl/cons/discretise/tile_coder.py#L15-L24); returns
+        self, so ``cal.use_bound_states(states).fit(t, q_fn, gamma)``."""
+        x = np.asarray(obs, dtype=np.float64)
+        if x.ndim != 2 or x.shape[0] == 0:
+            raise ValueError(f"bound states must be a non-empty (M, obs_dim) array, got {x.shape}")
+        self.bound_obs_ = x.copy()
+        return self
+
+    def _grid_states(self, x: np.ndarray) -> np.ndarray:
+        """The (M, d) states the grid's lo/hi come from: the calibration states ``x`` or,
+        with ``grid_bounds="episodes"``, those of :meth:`use_bound_states`."""
+        if self.grid_bounds == "calibration":
+            return x
+        if self.bound_obs_ is None:
+            raise ValueError(
+                "grid_bounds='episodes' needs the states of bound_episodes separate greedy "
+                "episodes: call use_bound_states(bound_states(...)) before fit"
+            )
+        self.n_bound_states_ = int(self.bound_obs_.shape[0])
+        return check_obs(self.bound_obs_, x.shape[1], "bound states")
+
+    def _fallback(
+        self, value: np.ndarray, calibrated: np.ndarray, e: np.ndarray
+    ) -> tuple[float, bool]:
+        """(fallback, whether it comes from a clipped set) of the ``fallback`` rule
+        (:func:`~ccalib.calibration.fallback.rule_value`): "max" = the largest calibrated
+        offset, or the clipped conformal quantile of all valid scores ``e`` when no cell is
+        calibrated. ``fallback_floor_zero``: the thesis code's running maximum started at 0
+        (``qhat_global = 0``, foty-hub/msc_thesis@9374447:src/crl/cons/calib.py#L268,
+        #L282-L283): max(0, the rule's value); "max" is 0 when no cell is calibrated."""
+        top = float(value[calibrated].max()) if calibrated.any() else None
+        return rule_value(
+            self.fallback, top, e, self.alpha, self.quantile, self.fallback_floor_zero
+        )
+
+    def calibrated_offsets(self) -> np.ndarray:
+        """(M,) offsets of the calibrated cells (the fallback candidates' base)."""
+        self._check_fitted()
+        return self.cell_offset_[self.cell_calibrated_]
+
+    def set_fallback(self, value: float, auto: dict[str, Any] | None = None) -> None:
+        """Give every uncalibrated cell the offset ``value`` (``auto``: the record of the
+        ``fallback="auto"`` selection that chose it, kept in the summary and the files)."""
+        self._check_fitted()
+        self.fallback_, self.fallback_small_ = float(value), False
+        self.cell_offset_ = np.where(self.cell_calibrated_, self.cell_offset_, self.fallback_)
+        self.fallback_auto_ = auto
+        self._build_lookup()
+
     # ------------------------------------------------------------------ fitting
     def _fit(self, x: np.ndarray, a: np.ndarray, e: np.ndarray, ok: np.ndarray) -> None:
         """Algorithm 1: discretise, keep the most recent scores per cell, calibrate.
 
         The grid's lo/hi use all states, as docs/semantics.md#cc-disc-cells-and-fallback specifies "quantiles of t.obs"; the
-        tree is grown on the valid states and their scores.
+        tree is grown on the valid states and their scores. ``drop_last_transition``: the
+        last row is left out first, as the thesis code's ``for trans in buffer[:-1]``
+        (foty-hub/msc_thesis@9374447:src/crl/cons/calib.py#L157).
         """
+        if self.drop_last_transition:
+            x, a, e, ok = x[:-1], a[:-1], e[:-1], ok[:-1]
+            if not ok.any():
+                raise ValueError("drop_last_transition leaves no valid score to calibrate on")
         disc = self._make_discretiser()
         if isinstance(disc, TreePartition):
             disc.fit(x[ok], e[ok])
         else:
-            disc.fit(x, None)  # type: ignore[arg-type]
+            disc.fit(self._grid_states(x), None)  # type: ignore[arg-type]
         self._disc = disc
         n_tilings = disc.n_tilings
         if disc.n_codes * n_tilings * self.n_actions >= _SENTINEL:
@@ -137,13 +250,9 @@ class CCDisc(BaseCalibrator):
         keep = keep_most_recent(keys, self.max_calib)
         labels, value, n, small = grouped_conformal(keys[keep], s[keep], self.alpha, self.quantile)
         calibrated = n >= self.min_calib
-        if calibrated.any():
-            self.fallback_ = float(value[calibrated].max())
-            self.fallback_small_ = False
-        else:
-            self.fallback_, self.fallback_small_ = clipped_conformal_quantile(
-                e[ok], self.alpha, self.quantile
-            )
+        self.fallback_, self.fallback_small_ = self._fallback(value, calibrated, e[ok])
+        self.fallback_auto_ = None  # a refit needs a new selection
+        self.fallback_base_ = self.fallback_  # the "max" rule's value under "auto"
         self.cell_keys_ = labels
         self.cell_n_ = n
         self.cell_calibrated_ = calibrated
@@ -153,10 +262,38 @@ class CCDisc(BaseCalibrator):
         self._build_lookup()
 
     def _build_lookup(self) -> None:
+        """Per-state-code tables of the calibrated cells, so a batch costs a few numpy calls.
+
+        Row r of ``_lookup_values`` (R + 1, A) holds the offsets of one state code (the
+        fallback where (code, a) is not calibrated), ``_lookup_miss`` (R + 1, A) the fallback
+        mask; the last row is that of every other code. Dense (row = code) when there are at
+        most ``_DENSE_MAX_CELLS`` (code, action) cells (37 kB), else the rows are the
+        calibrated codes only, found with ``np.searchsorted`` in ``_lookup_keys``.
+        """
         cal = self.cell_calibrated_
-        self._lookup_keys = np.append(self.cell_keys_[cal], _SENTINEL)
-        self._lookup_values = np.append(self.cell_offset_[cal], self.fallback_)
-        self._action_range = np.arange(self.n_actions, dtype=np.int64)
+        codes, actions = np.divmod(self.cell_keys_[cal], self.n_actions)
+        n_codes = self._disc.n_codes * self._disc.n_tilings
+        self._lookup_dense = n_codes * self.n_actions <= _DENSE_MAX_CELLS
+        if self._lookup_dense:
+            rows, n_rows = codes, n_codes
+            self._lookup_keys = np.empty(0, dtype=np.int64)
+        else:
+            unique = np.unique(codes)
+            rows, n_rows = np.searchsorted(unique, codes), unique.size
+            self._lookup_keys = np.append(unique, _SENTINEL)
+        self._lookup_values = np.full((n_rows + 1, self.n_actions), self.fallback_)
+        self._lookup_miss = np.ones((n_rows + 1, self.n_actions), dtype=bool)
+        self._lookup_values[rows, actions] = self.cell_offset_[cal]
+        self._lookup_miss[rows, actions] = False
+
+    def _lookup_rows(self, codes: np.ndarray) -> np.ndarray:
+        """int64 state codes (any shape) -> their rows of the lookup tables (last: no cell)."""
+        last = self._lookup_values.shape[0] - 1
+        if self._lookup_dense:
+            # as uint64 a negative code (from a NaN state) is huge: it lands on the last row
+            return np.minimum(codes.view(np.uint64), last)
+        pos = np.searchsorted(self._lookup_keys, codes)
+        return np.where(self._lookup_keys[pos] == codes, pos, last)
 
     # ------------------------------------------------------------------ inference
     def state_codes(self, obs: np.ndarray) -> np.ndarray:
@@ -183,18 +320,12 @@ class CCDisc(BaseCalibrator):
         """
         self._check_fitted()
         codes = self._disc.state_codes(obs)  # (B, T); validates the shape of obs
-        if codes.shape[1] == 1:  # one tiling: stay 2-D, this is the hot path
-            keys = codes * self.n_actions + self._action_range  # (B, A)
-            pos = np.searchsorted(self._lookup_keys, keys)
-            hit = self._lookup_keys[pos] == keys
-            return np.where(hit, self._lookup_values[pos], self.fallback_), ~hit
-        keys = codes[:, :, None] * self.n_actions + self._action_range  # (B, T, A)
-        pos = np.searchsorted(self._lookup_keys, keys)
-        hit = self._lookup_keys[pos] == keys
-        # a miss lands on a neighbouring key's value (or the sentinel's): replaced here
-        values = np.where(hit, self._lookup_values[pos], self.fallback_)
-        agg = values.max(axis=1) if self.tile_aggregate == "max" else values.mean(axis=1)
-        return agg, ~hit.all(axis=1)
+        rows = self._lookup_rows(codes.T)  # (T, B): reductions over tilings run on slabs
+        if rows.shape[0] == 1:  # one tiling: the hot path
+            return np.take(self._lookup_values, rows[0], 0), np.take(self._lookup_miss, rows[0], 0)
+        values = np.take(self._lookup_values, rows, 0)  # (T, B, A)
+        agg = values.max(axis=0) if self.tile_aggregate == "max" else values.mean(axis=0)
+        return agg, np.logical_or.reduce(np.take(self._lookup_miss, rows, 0), axis=0)
 
     # ------------------------------------------------------------------ reporting and files
     def summary(self) -> dict[str, Any]:
@@ -215,7 +346,25 @@ class CCDisc(BaseCalibrator):
             "fallback_small": self.fallback_small_,
             "fit_seconds": self.fit_seconds_,
             "memory_bytes": self.memory_bytes(),
+            **self._option_summary(),
         }
+
+    def _option_summary(self) -> dict[str, Any]:
+        """The thesis-code options, only when they differ from the defaults (so a default
+        calibrator's summary is unchanged)."""
+        out: dict[str, Any] = {}
+        if self.bound_episodes_needed:
+            out.update(grid_bounds=self.grid_bounds, bound_episodes=self.bound_episodes)
+            out["n_bound_states"] = self.n_bound_states_
+        if self.fallback_floor_zero:
+            out["fallback_floor_zero"] = True
+        if self.drop_last_transition:
+            out["drop_last_transition"] = True
+        if self.fallback != "max":
+            out["fallback_rule"] = self.fallback
+        if self.fallback == "auto":
+            out["fallback_auto"] = self.fallback_auto_
+        return out
 
     def memory_bytes(self) -> int:
         """Bytes held by the cell tables (grows with visited cells, not bins^dims)."""
@@ -228,6 +377,7 @@ class CCDisc(BaseCalibrator):
             self.cell_offset_,
             self._lookup_keys,
             self._lookup_values,
+            self._lookup_miss,
         ]
         arrays += list(self._disc.get_state()[1].values())
         return int(sum(a.nbytes for a in arrays))
@@ -239,6 +389,8 @@ class CCDisc(BaseCalibrator):
             "fallback": self.fallback_,
             "fallback_small": self.fallback_small_,
             "n_scores": self.n_scores_,
+            **({"n_bound_states": self.n_bound_states_} if self.bound_episodes_needed else {}),
+            **auto_meta(self.fallback, self.fallback_auto_),
         }
 
     def _save_arrays(self) -> dict[str, np.ndarray]:
@@ -260,6 +412,8 @@ class CCDisc(BaseCalibrator):
         self.fallback_ = float(meta["fallback"])
         self.fallback_small_ = bool(meta["fallback_small"])
         self.n_scores_ = int(meta["n_scores"])
+        self.n_bound_states_ = int(meta.get("n_bound_states", 0))
+        self.fallback_auto_ = meta.get("fallback_auto")
         self.cell_keys_ = arrays["cell_keys"].astype(np.int64)
         self.cell_n_ = arrays["cell_n"].astype(np.int64)
         self.cell_calibrated_ = arrays["cell_calibrated"].astype(bool)

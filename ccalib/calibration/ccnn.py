@@ -8,6 +8,9 @@ points of a, of each point's distance to its k-th nearest *other* point; a query
 distance exceeds it gets the fallback = the largest offset over all calibration points (each
 from its k nearest others). ``action_as_feature=True`` reproduces the thesis code's geometry:
 one index over [standardised state, standardised action] (docs/semantics.md#cc-nn), one global cut-off.
+``winsorise=0.01`` clips the scores to their 1st-99th percentiles before anything else and
+``fallback="max_score"`` makes the fallback the largest (winsorised) score: the thesis code's
+two score rules (docs/semantics.md#cc-nn).
 """
 
 from __future__ import annotations
@@ -28,17 +31,36 @@ from ccalib.calibration.checks import (
 )
 from ccalib.calibration.choices import (
     INDEX_CHOICES,
+    NN_FALLBACKS,
+    NN_FEATURES,
     SCORE_KINDS,
     SPARSE_ACTIONS,
     TARGET_KINDS,
     IndexChoice,
+    NNFallback,
+    NNFeatures,
     QuantileMode,
     ScoreKind,
     SparseActions,
     TargetKind,
 )
 from ccalib.calibration.conformal import conformal_rank
+from ccalib.calibration.embedding import (
+    Layers,
+    check_layers,
+    embed,
+    layers_from_arrays,
+    layers_to_arrays,
+)
+from ccalib.calibration.fallback import auto_meta, check_auto_options, check_fallback, rule_value
 from ccalib.calibration.knn import KNNIndex, make_index, query_excluding_self
+from ccalib.calibration.scores import winsorise as winsorised
+
+EMBEDDING_INDEX = "faiss"
+"""The index "auto" picks for ``features="embedding"``: on 5,000 CartPole embeddings of width
+256 (k = 50) faiss built and self-queried in 0.8 s and answered 1,000 queries in 0.07 s,
+brute force 2.1 s / 0.41 s, cKDTree 4.1 s / 0.70 s, scikit-learn's KD-tree 11.7 s / 2.1 s
+(docs/semantics.md#cc-nn)."""
 
 
 def _neighbour_quantile(neighbour_scores: np.ndarray, rank: int) -> np.ndarray:
@@ -55,6 +77,17 @@ class CCNN(BaseCalibrator):
     (exact) or "hnsw" (approximate). ``sparse_actions``: what to do with an action taken by
     fewer than k + 1 calibration points (too few for a cut-off): "fallback" (default: that
     action always gets the fallback offset, it is out of distribution) or "raise".
+    ``winsorise`` in [0, 0.5): clip the valid scores (all actions jointly) to their
+    ``winsorise`` and ``1 - winsorise`` linear quantiles before the offsets and the fallback
+    are computed (0, the default: no clipping; the thesis code used 0.01). ``fallback``:
+    "max" (default: the largest per-point offset), "max_score" (the largest score, after
+    winsorising; the thesis code's), "global" (the clipped conformal quantile of all the
+    (winsorised) scores at ``alpha``), a finite number, or "auto" (chosen by
+    :func:`~ccalib.calibration.fallback_auto.select_fallback` on ``fallback_episodes`` >= 1
+    nominal episodes within ``fallback_tolerance`` >= 0; docs/semantics.md#fallback-rules).
+    ``features``: "state" (default) or "embedding": the neighbours are searched among the
+    activations of the Q-network's last hidden layer (thesis §6.2), whose weights
+    :meth:`use_embedding` gives before ``fit`` (:func:`ccalib.agents.hidden_layers`).
     """
 
     def __init__(
@@ -69,6 +102,11 @@ class CCNN(BaseCalibrator):
         truncation_as_terminal: bool = False,
         quantile: QuantileMode = "exact",
         sparse_actions: SparseActions = "fallback",
+        winsorise: float = 0.0,
+        fallback: NNFallback | float = "max",
+        fallback_tolerance: float = 0.01,
+        fallback_episodes: int = 100,
+        features: NNFeatures = "state",
     ) -> None:
         self.alpha = check_alpha(alpha)
         self.k = check_int("k", k, 1)
@@ -82,10 +120,37 @@ class CCNN(BaseCalibrator):
         self.truncation_as_terminal = check_bool("truncation_as_terminal", truncation_as_terminal)
         self.quantile = check_quantile_mode(quantile)
         self.sparse_actions = check_choice("sparse_actions", sparse_actions, SPARSE_ACTIONS)
+        self.winsorise = check_float("winsorise", winsorise, ge=0.0, lt=0.5)
+        self.fallback = check_fallback(fallback, NN_FALLBACKS)
+        self.fallback_tolerance, self.fallback_episodes = check_auto_options(
+            fallback_tolerance, fallback_episodes
+        )
+        self.fallback_auto_: dict[str, Any] | None = None
+        self.features = check_choice("features", features, NN_FEATURES)
+        self.embedding_: Layers | None = None
 
     # ------------------------------------------------------------------ fitting
+    def use_embedding(self, layers: Layers) -> CCNN:
+        """Give the hidden layers (weight (out, in), bias (out,)) of the Q-network whose last
+        activations are the features under ``features="embedding"``; returns self."""
+        self.embedding_ = check_layers(layers)
+        return self
+
+    def _states(self, x: np.ndarray) -> np.ndarray:
+        """(B, obs_dim) states -> (B, F) features: the states, or their embedding."""
+        if self.features == "state":
+            return x
+        if self.embedding_ is None:
+            raise ValueError(
+                "features='embedding' needs the Q-network's hidden layers: call "
+                "use_embedding(ccalib.agents.hidden_layers(model)) before fit"
+            )
+        return embed(check_layers(self.embedding_, x.shape[1]), x)
+
     def _fit(self, x: np.ndarray, a: np.ndarray, e: np.ndarray, ok: np.ndarray) -> None:
-        """Standardise the states and build the per-action indexes (Algorithm 2)."""
+        """Standardise the states (or embeddings) and build the per-action indexes
+        (Algorithm 2)."""
+        x = self._states(x)
         self.mean_ = x.mean(axis=0)
         std = x.std(axis=0)  # population std (ddof=0), as sklearn's StandardScaler
         self.std_ = np.where(std > 0, std, 1.0)
@@ -94,6 +159,7 @@ class CCNN(BaseCalibrator):
         self.points_ = (x[ok] - self.mean_) / self.std_
         self.point_actions_ = a[ok]
         self.point_scores_ = e[ok]
+        self.fallback_auto_ = None  # a refit needs a new selection
         self._build()
 
     def _groups(self) -> list[np.ndarray]:
@@ -108,13 +174,20 @@ class CCNN(BaseCalibrator):
         act = np.broadcast_to(np.asarray(action, dtype=np.float64), (z.shape[0],))
         return np.column_stack([z, (act - self.action_mean_) / self.action_std_])
 
+    def _index_kind(self) -> str:
+        """``index``; "auto" is :data:`EMBEDDING_INDEX` for embedding features (measured:
+        docs/semantics.md#cc-nn), else knn's default."""
+        embedding = self.index == "auto" and self.features != "state"
+        return EMBEDDING_INDEX if embedding else self.index
+
     def _build(self) -> None:
         """Indexes, per-point offsets, cut-offs and the fallback (Algorithm 2, lines 3-7)."""
         self._rank, small = (int(v) for v in conformal_rank(self.k, self.alpha, self.quantile))
         self.small_sets_ = bool(small)
         self._indexes: list[KNNIndex | None] = []
         self._rows = self._groups()
-        self._group_scores = [self.point_scores_[rows] for rows in self._rows]
+        scores = winsorised(self.point_scores_, self.winsorise)  # (N,); a copy when 0
+        self._group_scores = [scores[rows] for rows in self._rows]
         self.cutoffs_ = np.full(len(self._rows), np.nan)
         point_offsets = []
         for g, rows in enumerate(self._rows):
@@ -129,7 +202,7 @@ class CCNN(BaseCalibrator):
                 self._indexes.append(None)
                 continue
             feats = self._features(self.points_[rows], self.point_actions_[rows])
-            index = make_index(self.index, feats)
+            index = make_index(self._index_kind(), feats)
             dist, idx = query_excluding_self(index, feats, self.k)
             self.cutoffs_[g] = np.quantile(dist.max(axis=1), self.max_distance_quantile)
             point_offsets.append(_neighbour_quantile(self._group_scores[g][idx], self._rank))
@@ -141,13 +214,32 @@ class CCNN(BaseCalibrator):
                 f"no action has that many ({sizes}); lower k or collect more transitions"
             )
         self.n_point_sets_ = int(sum(p.size for p in point_offsets))
-        self.fallback_ = float(np.concatenate(point_offsets).max())
+        self.point_offsets_ = np.concatenate(point_offsets)
+        if self.fallback == "max_score":  # ccnn.py#L163: fallback_value = scores.max()
+            self.fallback_ = float(scores.max())
+        else:
+            top = float(self.point_offsets_.max())
+            self.fallback_ = rule_value(self.fallback, top, scores, self.alpha, self.quantile)[0]
+        self.fallback_base_ = self.fallback_  # the "max" rule's value under "auto"
+        if self.fallback_auto_ is not None:  # restored: the selected value
+            self.fallback_ = float(self.fallback_auto_["chosen"])
+
+    def calibrated_offsets(self) -> np.ndarray:
+        """(M,) per-point offsets of the points in an index (the fallback candidates' base)."""
+        self._check_fitted()
+        return self.point_offsets_
+
+    def set_fallback(self, value: float, auto: dict[str, Any] | None = None) -> None:
+        """Make ``value`` the fallback offset (``auto``: the record of the ``fallback="auto"``
+        selection that chose it, kept in the summary and the files)."""
+        self._check_fitted()
+        self.fallback_, self.fallback_auto_ = float(value), auto
 
     # ------------------------------------------------------------------ inference
     def offsets_with_fallback(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(B, obs_dim) -> ((B, n_actions) offsets, (B, n_actions) bool fallback mask)."""
         self._check_fitted()
-        z = (check_obs(obs, self.obs_dim) - self.mean_) / self.std_
+        z = (self._states(check_obs(obs, self.obs_dim)) - self.mean_) / self.std_
         b = z.shape[0]
         out = np.full((b, self.n_actions), self.fallback_)
         mask = np.ones((b, self.n_actions), dtype=bool)
@@ -184,10 +276,30 @@ class CCNN(BaseCalibrator):
             "small_sets": self.small_sets_,
             "fallback": self.fallback_,
             "fit_seconds": self.fit_seconds_,
+            **self._option_summary(),
         }
 
+    def _option_summary(self) -> dict[str, Any]:
+        """The thesis-code score options, only when they differ from the defaults (so a
+        default calibrator's summary is unchanged)."""
+        out: dict[str, Any] = {}
+        if self.winsorise > 0:
+            out["winsorise"] = self.winsorise
+        if self.fallback != "max":
+            out["fallback_rule"] = self.fallback
+        if self.fallback == "auto":
+            out["fallback_auto"] = self.fallback_auto_
+        if self.features != "state":
+            out["features"] = self.features
+            out["feature_dim"] = int(self.mean_.size)
+        return out
+
     def _save_meta(self) -> dict[str, Any]:
-        return {"action_mean": self.action_mean_, "action_std": self.action_std_}
+        return {
+            "action_mean": self.action_mean_,
+            "action_std": self.action_std_,
+            **auto_meta(self.fallback, self.fallback_auto_),
+        }
 
     def _save_arrays(self) -> dict[str, np.ndarray]:
         """The calibration points and scores; the indexes are rebuilt on load
@@ -198,15 +310,20 @@ class CCNN(BaseCalibrator):
             "points": self.points_,
             "point_actions": self.point_actions_,
             "point_scores": self.point_scores_,
+            **(layers_to_arrays(self.embedding_) if self.embedding_ is not None else {}),
         }
 
     def _restore(self, meta: dict[str, Any], arrays: dict[str, np.ndarray]) -> None:
         self.action_mean_, self.action_std_ = float(meta["action_mean"]), float(meta["action_std"])
+        self.fallback_auto_ = meta.get("fallback_auto")
         self.mean_, self.std_ = arrays["mean"], arrays["std"]
         self.points_ = arrays["points"]
         self.point_actions_ = arrays["point_actions"].astype(np.int64)
         self.point_scores_ = arrays["point_scores"].astype(np.float64)
         n = self.point_scores_.shape[0]
-        if self.points_.shape != (n, self.obs_dim) or self.point_actions_.shape != (n,):
+        if self.features == "embedding":
+            self.embedding_ = check_layers(layers_from_arrays(arrays), self.obs_dim)
+        dim = self.obs_dim if self.embedding_ is None else self.embedding_[-1][0].shape[0]
+        if self.points_.shape != (n, dim) or self.point_actions_.shape != (n,):
             raise ValueError("inconsistent point arrays")
         self._build()

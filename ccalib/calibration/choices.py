@@ -30,6 +30,21 @@ IndexChoice = Literal["auto", ExactIndex, ApproxIndex]
 """What CC-NN's ``index`` accepts: "auto" (the measured default) or an index name."""
 SparseActions = Literal["raise", "fallback"]
 """CC-NN's policy for an action with fewer than k + 1 calibration points."""
+NNFallback = Literal["max", "max_score", "global", "auto"]
+"""CC-NN's fallback rule (or a number): the largest per-point offset ("max"), the largest
+(winsorised) score ("max_score", the thesis code's; docs/semantics.md#cc-nn), the conformal
+quantile of all scores ("global") or chosen on nominal episodes ("auto";
+docs/semantics.md#fallback-rules)."""
+NNFeatures = Literal["state", "embedding"]
+"""CC-NN's feature space: the (standardised) states, or the activations of the Q-network's
+last hidden layer (thesis §6.2; docs/semantics.md#cc-nn)."""
+DiscFallback = Literal["max", "global", "auto"]
+"""CC-DISC's fallback rule (or a number): the largest calibrated offset ("max"), the
+conformal quantile of all scores ("global") or chosen on nominal episodes ("auto";
+docs/semantics.md#fallback-rules)."""
+GridBounds = Literal["calibration", "episodes"]
+"""Where CC-DISC's grid takes its lo/hi from: the calibration states, or the states of
+separate greedy episodes (the thesis code's; docs/semantics.md#cc-disc-cells-and-fallback)."""
 
 SCORE_KINDS: tuple[ScoreKind, ...] = get_args(ScoreKind)
 TARGET_KINDS: tuple[TargetKind, ...] = get_args(TargetKind)
@@ -42,3 +57,7 @@ APPROX_INDEXES: tuple[ApproxIndex, ...] = get_args(ApproxIndex)
 INDEXES: tuple[str, ...] = (*EXACT_INDEXES, *APPROX_INDEXES)
 INDEX_CHOICES: tuple[IndexChoice, ...] = get_args(IndexChoice)
 SPARSE_ACTIONS: tuple[SparseActions, ...] = get_args(SparseActions)
+NN_FALLBACKS: tuple[NNFallback, ...] = get_args(NNFallback)
+NN_FEATURES: tuple[NNFeatures, ...] = get_args(NNFeatures)
+DISC_FALLBACKS: tuple[DiscFallback, ...] = get_args(DiscFallback)
+GRID_BOUNDS: tuple[GridBounds, ...] = get_args(GridBounds)

@@ -14,7 +14,7 @@ from collections.abc import Callable
 import numpy as np
 
 from ccalib.calibration.transitions import Transitions
-from ccalib.envs import episode_seeds, make_sim
+from ccalib.envs import EnvRef, episode_seeds, make_sim
 
 
 def _actions_from(out: np.ndarray, n_rows: int, n_actions: int) -> np.ndarray:
@@ -32,7 +32,7 @@ def _actions_from(out: np.ndarray, n_rows: int, n_actions: int) -> np.ndarray:
 
 def collect_transitions(
     policy_or_q_fn: Callable[[np.ndarray], np.ndarray],
-    env_id: str,
+    env_id: EnvRef,
     n: int,
     seed: int,
     physics: str = "consistent",
@@ -87,3 +87,46 @@ def collect_transitions(
         truncated=trunc[order],
         episode_ids=ids[order],
     )
+
+
+def bound_states(
+    policy_or_q_fn: Callable[[np.ndarray], np.ndarray],
+    env_id: EnvRef,
+    n_episodes: int,
+    seed: int,
+    physics: str = "consistent",
+    n_envs: int = 16,
+) -> np.ndarray:
+    """(M, obs_dim) float64 states of ``n_episodes`` whole greedy episodes in the nominal env,
+    recorded as the thesis code's ``run_test_episodes`` recorded them for CC-DISC's grid
+    bounds (foty-hub/msc_thesis@9374447:src/crl/cons/discretise/grid.py#L11-L41).
+
+    That function reset an SB3 vec env, recorded the reset observation and then the
+    observation returned by every step; at an episode's last step SB3 returns the
+    observation of the automatic reset, not the terminal one. Per episode that is the states
+    acted in, s_0 ... s_{T-1}, plus one fresh initial state. Here episode j (j <
+    ``n_episodes``) starts from ``episode_seed(seed, j)`` and the extra initial state of
+    episode j is the reset state of ``episode_seed(seed, n_episodes + j)``; rows are episode
+    0's states, episode 1's, ..., then the ``n_episodes`` extra initial states.
+    Deterministic for a given seed.
+    """
+    if isinstance(n_episodes, bool) or not isinstance(n_episodes, (int, np.integer)):
+        raise ValueError(f"n_episodes={n_episodes!r} must be a positive int")
+    if n_episodes < 1:
+        raise ValueError(f"n_episodes={n_episodes!r} must be a positive int")
+    m = int(n_episodes)
+    with make_sim(env_id, physics) as sim:
+        sim.begin(episode_seeds(seed, np.arange(m)[:, None]), None, capacity=int(n_envs))
+        chunks: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+        lengths = np.zeros(m, dtype=np.int64)
+        while not sim.finished:
+            ids, obs = sim.ids, sim.obs
+            actions = _actions_from(policy_or_q_fn(obs), ids.shape[0], sim.n_actions)
+            _, _, terminated, truncated = sim.step(actions)
+            chunks.append((ids, lengths[ids].copy(), obs))
+            lengths[ids] += 1
+            sim.retire(terminated | truncated)
+        extra = sim.reset(episode_seeds(seed, np.arange(m, 2 * m)[:, None]))
+    ids, step, obs = (np.concatenate(c) for c in zip(*chunks, strict=True))
+    order = np.lexsort((step, ids))
+    return np.concatenate([obs[order], extra]).astype(np.float64)

@@ -24,6 +24,14 @@ from ccalib.calibration.choices import (
 _INT64_MAX = np.iinfo(np.int64).max
 
 
+def float_obs(obs: np.ndarray, obs_dim: int) -> np.ndarray:
+    """(B, obs_dim) float states as given (float32 stays float32: every use promotes it
+    exactly), else a float64 copy (:func:`check_obs`); ParamError on a wrong shape."""
+    if isinstance(obs, np.ndarray) and obs.dtype.kind == "f" and obs.shape[1:] == (obs_dim,):
+        return obs
+    return check_obs(obs, obs_dim)
+
+
 def _radix(base: int, dims: int) -> np.ndarray:
     """(dims,) int64 place values base**d; ValueError if base**dims overflows int64."""
     if base**dims > _INT64_MAX:
@@ -82,14 +90,17 @@ class UniformGrid:
         self._place_f = self._place.astype(np.float64) if self.n_codes < 2**53 else None
 
     def _encode(self, b: np.ndarray) -> np.ndarray:
-        """(B, d) float or int bin indices -> (B,) int64 mixed-radix codes."""
+        """(..., d) float or int bin indices -> (...) int64 mixed-radix codes."""
         if self._place_f is not None:
             return (b @ self._place_f).astype(np.int64)
         return b.astype(np.int64) @ self._place
 
     def _scaled(self, x: np.ndarray) -> np.ndarray:
-        """(B, d) positions (x - lo) / (hi - lo) * bins, degenerate dims mapped to 0 / +big."""
-        z = (x - self.lo) / self._width * self.bins
+        """(B, d) float64 positions (x - lo) / (hi - lo) * bins of float states ``x`` (float32
+        is promoted exactly), degenerate dims mapped to 0 / +big; in place after the first op."""
+        z = x - self.lo
+        z /= self._width
+        z *= self.bins
         if self._any_degenerate:
             z = np.where(self._degenerate, np.where(x > self.lo, float(self.bins), 0.0), z)
         return z
@@ -98,14 +109,14 @@ class UniformGrid:
         """(B, obs_dim) -> (B, obs_dim) int64 bin index per dimension."""
         if self.lo is None:
             raise RuntimeError("UniformGrid is not fitted: call fit(obs) first")
-        z = self._scaled(check_obs(obs, self.obs_dim))
+        z = self._scaled(float_obs(obs, self.obs_dim))
         return np.clip(np.floor(z), 0, self.bins - 1).astype(np.int64)
 
     def state_codes(self, obs: np.ndarray) -> np.ndarray:
         """(B, obs_dim) -> (B, 1) int64 mixed-radix cell codes."""
         if self.lo is None:
             raise RuntimeError("UniformGrid is not fitted: call fit(obs) first")
-        z = self._scaled(check_obs(obs, self.obs_dim))
+        z = self._scaled(float_obs(obs, self.obs_dim))
         np.clip(np.floor(z, out=z), 0, self.bins - 1, out=z)
         return self._encode(z)[:, None]
 
@@ -158,13 +169,15 @@ class TileCoding(UniformGrid):
         """(B, obs_dim) -> (B, n_tilings) int64 codes, tiling j offset by j * n_codes."""
         if self.lo is None:
             raise RuntimeError("TileCoding is not fitted: call fit(obs) first")
-        z = self._scaled(check_obs(obs, self.obs_dim))
-        out = np.empty((z.shape[0], self.n_tilings), dtype=np.int64)
-        for j in range(self.n_tilings):
-            top = self.bins - 1 + (j > 0)
-            b = np.clip(np.floor(z + j / self.n_tilings), 0, top)
-            out[:, j] = self._encode(b) + j * self.n_codes
-        return out
+        z = self._scaled(float_obs(obs, self.obs_dim))
+        j = np.arange(self.n_tilings)
+        # all tilings at once: (T, B, d) bins of z + j / T; tiling j > 0 is one tile wider
+        b = np.floor(z + (j / self.n_tilings)[:, None, None])
+        np.clip(b, 0, self.bins, out=b)
+        np.minimum(b[0], self.bins - 1, out=b[0])
+        codes = self._encode(b.reshape(-1, self.obs_dim)).reshape(self.n_tilings, -1)
+        codes += (j * self.n_codes)[:, None]
+        return codes.T
 
     def get_state(self) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
         params, arrays = super().get_state()
@@ -303,22 +316,21 @@ class TreePartition:
         self.obs_dim = int(obs_dim)
         self.n_codes = int(leaf.max()) + 1
         self._depth = self.max_depth
+        self._descent, self._levels = _descent_tables(feature, threshold, left, right)
 
     def leaves(self, obs: np.ndarray) -> np.ndarray:
-        """(B, obs_dim) -> (B,) int64 leaf numbers, by a vectorised descent."""
+        """(B, obs_dim) -> (B,) int64 leaf numbers, by a vectorised descent (x <= threshold:
+        left; a leaf is its own child, so every row takes the tree's depth in steps)."""
         if self.feature is None:
             raise RuntimeError("TreePartition is not fitted: call fit(obs, scores) first")
-        x = check_obs(obs, self.obs_dim)
+        x = float_obs(obs, self.obs_dim)
+        flat = x.ravel()
+        row_start = np.arange(0, flat.size, self.obs_dim)
+        feature, threshold, child = self._descent
         node = np.zeros(x.shape[0], dtype=np.int64)
-        rows = np.arange(x.shape[0])
-        for _ in range(self._depth):
-            f = self.feature[node]
-            internal = f >= 0
-            if not internal.any():
-                break
-            go_left = x[rows, np.maximum(f, 0)] <= self.threshold[node]
-            child = np.where(go_left, self.left[node], self.right[node])
-            node = np.where(internal, child, node)
+        for _ in range(self._levels):
+            go_left = flat[row_start + feature[node]] <= threshold[node]
+            node = child[2 * node + go_left]
         return self.leaf[node]
 
     def state_codes(self, obs: np.ndarray) -> np.ndarray:
@@ -355,6 +367,22 @@ class TreePartition:
             params["obs_dim"],
         )
         return tree
+
+
+def _descent_tables(
+    feature: np.ndarray, threshold: np.ndarray, left: np.ndarray, right: np.ndarray
+) -> tuple[tuple[np.ndarray, np.ndarray, np.ndarray], int]:
+    """The tree as descent tables ((n,) feature, (n,) threshold, (2n,) child: [2i] right,
+    [2i + 1] left child of node i; a leaf is feature 0, threshold +inf and its own child) and
+    its depth (the longest root-to-leaf path)."""
+    nodes = np.arange(feature.size)
+    is_leaf = feature < 0
+    child = np.stack([np.where(is_leaf, nodes, right), np.where(is_leaf, nodes, left)], axis=1)
+    tables = (np.maximum(feature, 0), np.where(is_leaf, np.inf, threshold), child.ravel())
+    depth = np.zeros(feature.size, dtype=np.int64)
+    for i in np.flatnonzero(~is_leaf):  # a parent is numbered before its children
+        depth[left[i]] = depth[right[i]] = depth[i] + 1
+    return tables, int(depth.max())
 
 
 DISCRETISERS: dict[str, Any] = {"grid": UniformGrid, "tile": TileCoding, "tree": TreePartition}

@@ -119,3 +119,19 @@ def calibration_scores(
         )
     eps = q[np.arange(len(t)), t.actions] - y
     return (np.abs(eps) if score == "unsigned" else eps), valid, int(q.shape[1])
+
+
+def winsorise(eps: np.ndarray, level: float) -> np.ndarray:
+    """(N,) scores clipped to their ``level`` and ``1 - level`` quantiles -> (N,) float64.
+
+    The quantiles are numpy's default (linear) ones over all N scores jointly (every action
+    together), as the thesis code's CC-NN did before any neighbour search
+    (``score_clip_level=0.01``; ``_clip_scores``,
+    foty-hub/msc_thesis@9374447:notebooks/cartpole/ccnn.py#L297-L301). ``level = 0`` returns
+    the scores unchanged (clipped to their own min and max).
+    """
+    e = np.asarray(eps, dtype=np.float64)
+    if level == 0.0:
+        return e.copy()
+    lo, hi = np.quantile(e, [level, 1.0 - level])
+    return np.clip(e, lo, hi)

@@ -5,9 +5,11 @@ from ccalib.envs.batched import (
     BatchedCartPole,
     BatchedMountainCar,
     EpisodeSim,
+    VectorGymEnv,
     VectorLunarLander,
     make_sim,
 )
+from ccalib.envs.custom import EnvRef, GymEnv, check_gym_env, check_gym_shift, env_name, env_ref
 from ccalib.envs.single import EnginePowerWrapper, apply_shift, make_env
 from ccalib.envs.specs import (
     ENV_IDS,
@@ -34,10 +36,17 @@ __all__ = [
     "BatchedCartPole",
     "BatchedMountainCar",
     "EnginePowerWrapper",
+    "EnvRef",
     "EpisodeSim",
+    "GymEnv",
     "ShiftSpec",
+    "VectorGymEnv",
     "VectorLunarLander",
     "apply_shift",
+    "check_gym_env",
+    "check_gym_shift",
+    "env_name",
+    "env_ref",
     "episode_seed",
     "episode_seeds",
     "full_params",

@@ -4,7 +4,7 @@ CartPole, MountainCar and Acrobot are re-implemented in numpy so that one call s
 running episode; they reproduce gymnasium's single envs exactly (same float64 operations in
 the same order, same float32 observations, same reward / termination / TimeLimit rules, and
 the same initial states for the same reset seeds). LunarLander (Box2D) has no numpy dynamics
-and runs through gymnasium's ``SyncVectorEnv``.
+and steps a pool of unwrapped gymnasium envs, only those with a live episode.
 
 Every simulator implements :class:`~ccalib.envs.sim_base.EpisodeSim` (a queue of episodes, at
 most ``capacity`` running at once) and is a context manager. The pieces live in
@@ -14,9 +14,11 @@ most ``capacity`` running at once) and is a context manager. The pieces live in
 
 from __future__ import annotations
 
+from ccalib.envs.custom import GymEnv
 from ccalib.envs.sim_acrobot import BatchedAcrobot
 from ccalib.envs.sim_base import EpisodeSim, ParamValues
 from ccalib.envs.sim_cartpole import BatchedCartPole
+from ccalib.envs.sim_gym import VectorGymEnv
 from ccalib.envs.sim_lunarlander import VectorLunarLander
 from ccalib.envs.sim_mountaincar import BatchedMountainCar
 from ccalib.envs.specs import check_env_id
@@ -27,6 +29,7 @@ __all__ = [
     "BatchedMountainCar",
     "EpisodeSim",
     "ParamValues",
+    "VectorGymEnv",
     "VectorLunarLander",
     "make_sim",
 ]
@@ -39,11 +42,14 @@ _SIMS: dict[str, type[EpisodeSim]] = {
 }
 
 
-def make_sim(env_id: str, physics: str = "consistent") -> EpisodeSim:
-    """The batched simulator of ``env_id`` (numpy dynamics, or a vector env for LunarLander).
+def make_sim(env_id: str | GymEnv, physics: str = "consistent") -> EpisodeSim:
+    """The batched simulator of ``env_id`` (numpy dynamics, or a vector env for LunarLander);
+    a :class:`~ccalib.envs.custom.GymEnv` runs through gymnasium's vector env.
 
     Use it as a context manager (``with make_sim(env_id) as sim: ...``) or call
     :meth:`~ccalib.envs.sim_base.EpisodeSim.close` when done.
     """
+    if isinstance(env_id, GymEnv):
+        return VectorGymEnv(env_id, physics)
     check_env_id(env_id)
     return _SIMS[env_id](physics)

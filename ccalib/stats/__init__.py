@@ -35,7 +35,7 @@ Conventions (documented choices for the cases the thesis leaves open):
 from ccalib.stats._checks import NanPolicy
 from ccalib.stats.bootstrap import _CHUNK_ELEMENTS as _CHUNK_ELEMENTS
 from ccalib.stats.bootstrap import Statistic, bootstrap_distribution
-from ccalib.stats.filters import flag_below_r_min, seed_filter
+from ccalib.stats.filters import any_policy_filter, flag_below_r_min, seed_filter
 from ccalib.stats.improvement_probability import (
     ProbabilityOfImprovement,
     probability_of_improvement,
@@ -61,5 +61,6 @@ __all__ = [
     "probability_of_improvement",
     "ratio_table",
     "seed_filter",
+    "any_policy_filter",
     "summarise",
 ]

@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from typing import TypeVar
 
 import numpy as np
 import pandas as pd
+
+K = TypeVar("K")
 
 
 def seed_filter(
@@ -26,6 +29,33 @@ def seed_filter(
     kept = sorted(s for s, r in nominal_returns.items() if r >= threshold)
     dropped = sorted(s for s, r in nominal_returns.items() if r < threshold)
     return kept, dropped
+
+
+def any_policy_filter(
+    policy_means: Mapping[K, Sequence[float]], threshold: float
+) -> tuple[list[K], list[K]]:
+    """Keep a seed iff **any** of its policies reaches ``threshold`` at the nominal value.
+
+    The thesis notebook's ``filter_df`` (docs/semantics.md#seed-filter): per seed, the mean
+    evaluation returns at the nominal shift value of every policy (uncalibrated and each
+    calibrated one); a seed is dropped only when all of them are below the threshold.
+
+    Args:
+        policy_means: seed (any sortable key) -> the (P,) nominal mean returns of its
+            policies; NaN entries (a policy not evaluated yet) are ignored.
+        threshold: the reward threshold.
+
+    Returns:
+        ``(kept, dropped)``: sorted key lists (a seed with no finite mean is dropped).
+    """
+    if not np.isfinite(threshold):
+        raise ValueError(f"threshold must be a finite number; got {threshold!r}")
+    kept: list[K] = []
+    dropped: list[K] = []
+    for key, means in policy_means.items():
+        m = np.asarray(means, dtype=np.float64)
+        (kept if np.any(m[np.isfinite(m)] >= threshold) else dropped).append(key)
+    return sorted(kept), sorted(dropped)  # type: ignore[type-var]
 
 
 def flag_below_r_min(

@@ -52,6 +52,12 @@ class ExperimentReport:
             return self.agents
         return self.agents[self.agents["kept"].astype(bool)]
 
+    def thesis_headline(self) -> dict[str, dict[str, Any]]:
+        """Per "algo/method": the headline as the thesis notebook reported it — the mean of the
+        per-shift IQMs with the means of the per-shift CI bounds as its "interval"
+        (docs/semantics.md#headline-number-and-its-confidence-interval). Not a CI."""
+        return mean_of_bounds(self.summary)
+
     def headline(self) -> dict[str, dict[str, Any]]:
         """Per "algo/method": the headline IQM ratio, its CI, seeds, P(improvement) and CI."""
         overall = self.summary[self.summary["scope"] == "overall"]
@@ -64,6 +70,32 @@ class ExperimentReport:
                 row |= {"p_improvement": p.p, "p_lo": p.p_lo, "p_hi": p.p_hi}
             out[f"{r.algo}/{r.method}"] = row
         return out
+
+
+def mean_of_bounds(summary: pd.DataFrame) -> dict[str, dict[str, Any]]:
+    """Per "algo/method" of a :func:`summary_frame`: the means over shift values of the
+    per-shift IQM, lower and upper bound (the notebook's ``lower.mean()``, ``upper.mean()``),
+    and the fewest seeds of a shift value."""
+    per = summary[summary["scope"] == "shift"]
+    out: dict[str, dict[str, Any]] = {}
+    for (algo, method), g in per.groupby(["algo", "method"], sort=True):
+        out[f"{algo}/{method}"] = {
+            "iqm": float(g["iqm"].mean()),
+            "ci_lo": float(g["ci_lo"].mean()),
+            "ci_hi": float(g["ci_hi"].mean()),
+            "n_seeds": int(g["n_seeds"].min()),
+        }
+    return out
+
+
+def usable_ratios(ratios: pd.DataFrame, below_r_min: str) -> pd.DataFrame:
+    """The ratio rows the statistics use: with ``below_r_min: keep`` (the notebook), flagged
+    rows whose ratio is defined count as unflagged; with ``exclude`` the rows as stored."""
+    if below_r_min == "exclude" or not len(ratios):
+        return ratios
+    out = ratios.copy()
+    out["below_r_min"] = out["ratio"].isna()
+    return out
 
 
 def improvement_frame(ratios: pd.DataFrame, reps: int, level: float, seed: int) -> pd.DataFrame:
@@ -109,16 +141,15 @@ def build_report(store: Store, name: str, artefacts: Any = None) -> ExperimentRe
         raise KeyError(f"no experiment named {name!r} in {store.url}")
     spec = ExperimentSpec.model_validate(exp.spec)
     ratios = ratios_frame(store, exp.id)
+    used = usable_ratios(ratios, spec.evaluation.below_r_min)
     return ExperimentReport(
         name=name,
         spec=spec,
         ratios=ratios,
-        summary=summary_frame(ratios, spec),
-        agents=agents_frame(store, exp.id, spec.threshold()),
+        summary=summary_frame(used, spec),
+        agents=agents_frame(store, exp.id, spec.threshold(), spec.filter_nominal()),
         evaluations=evaluations_frame(store, exp.id),
-        improvement=improvement_frame(
-            ratios, spec.report.reps, spec.report.level, spec.report.seed
-        ),
+        improvement=improvement_frame(used, spec.report.reps, spec.report.level, spec.report.seed),
         coverage=coverage_arrays(store, exp.id, artefacts) if artefacts is not None else {},
         experiment_id=exp.id,
     )

@@ -62,5 +62,5 @@ def nominal_value(spec: ExperimentSpec) -> float | None:
     """The nominal value of the spec's shift parameter (a reference line), if it has one."""
     from ccalib.envs import PARAMETERS
 
-    p = PARAMETERS[spec.env].get(spec.shift_param())
+    p = PARAMETERS.get(spec.env, {}).get(spec.shift_param())
     return None if p is None else float(p.nominal)

@@ -41,9 +41,15 @@ def _preamble(rep: ExperimentReport) -> list[str]:
         f"# {rep.name}",
         "",
         f"- env: `{spec.env}` (physics: {spec.physics}); shift `{spec.shift_param()}` over "
-        f"{len(spec.shift_values())} values; {spec.evaluation.episodes} paired episodes each",
+        f"{len(spec.shift_values())} values; {spec.evaluation.episodes} "
+        f"{spec.evaluation.pairing} episodes each"
+        + (
+            "; protocol: reference (docs/reference-protocol.md)"
+            if spec.protocol == "reference"
+            else ""
+        ),
         f"- agents: {', '.join(spec.agents.algos)}; seeds kept {len(kept)} of {len(rep.agents)} "
-        f"(threshold {spec.threshold():g} on the nominal mean return): "
+        f"(threshold {spec.threshold():g} on {_filter_text(spec.agents.seed_filter)}): "
         f"{', '.join(str(s) for s in kept['seed'])}",
         *_environments(rep.agents),
         f"- ratio = (mu_cal - r_min) / (mu_uncal - r_min), r_min = {spec.r_min():g}; IQM over "
@@ -51,12 +57,23 @@ def _preamble(rep: ExperimentReport) -> list[str]:
         "resamples of seeds, jointly across shift values)",
     ]
     flagged = int(rep.ratios["below_r_min"].sum()) if len(rep.ratios) else 0
-    if flagged:
+    if flagged and spec.evaluation.below_r_min == "keep":
+        lines.append(
+            f"- {flagged} ratio rows have a mean return below r_min: used as they are "
+            "(`below_r_min: keep`, as the thesis notebook)"
+        )
+    elif flagged:
         lines.append(
             f"- **{flagged} ratio rows flagged** (a mean return at or below r_min, where the "
             "ratio is undefined or meaningless): not used"
         )
     return lines
+
+
+def _filter_text(rule: str) -> str:
+    if rule == "any_policy":
+        return "any policy's mean evaluation return at the nominal value"
+    return "the nominal mean return"
 
 
 def _environments(agents: pd.DataFrame) -> list[str]:
@@ -93,12 +110,33 @@ def _headline(rep: ExperimentReport) -> list[str]:
             f"| {algo} | {method} | {fmt_ratio(h['iqm'])} | {fmt_ratio(h['ci_lo'])} – {fmt_ratio(h['ci_hi'])} "
             f"| {h['n_seeds']} | {poi} |"
         )
-    return [
-        *lines,
+    lines += [
         "",
         "P(improvement): the share of seeds whose mean return calibration improves, averaged "
         "over the shift grid (ties count half), with its bootstrap CI.",
     ]
+    return lines + (_thesis_headline(rep) if rep.spec.report.thesis_interval else [])
+
+
+def _thesis_headline(rep: ExperimentReport) -> list[str]:
+    lines = [
+        "",
+        "## Headline as the thesis computed it",
+        "",
+        "The same mean of per-shift IQMs, with the mean of the per-shift CI bounds as its "
+        "interval (the thesis notebook's `lower.mean()`, `upper.mean()`). That interval is "
+        "not a confidence interval of the headline; the table above has the valid one.",
+        "",
+        "| algo | method | IQM ratio | mean of per-shift bounds | fewest seeds |",
+        "|---|---|---|---|---|",
+    ]
+    for key, h in rep.thesis_headline().items():
+        algo, method = key.split("/", 1)
+        lines.append(
+            f"| {algo} | {method} | {fmt_ratio(h['iqm'])} | {fmt_ratio(h['ci_lo'])} – "
+            f"{fmt_ratio(h['ci_hi'])} | {h['n_seeds']} |"
+        )
+    return lines
 
 
 def _per_shift(rep: ExperimentReport) -> list[str]:

@@ -120,7 +120,7 @@ def resolve_sweep(sweep: SweepSpec, store: Store) -> SweepPlan:
             ],
             "sweep",
         )
-    frame = kept_agents(store, exp.id, spec.threshold(), algo)
+    frame = kept_agents(store, exp.id, spec.threshold(), algo, spec.filter_nominal())
     if frame.empty:
         raise SpecError(
             [("experiment", f"experiment {sweep.experiment!r} kept no {algo} seed")], "sweep"

@@ -19,7 +19,13 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
 GOLDEN = Path(__file__).with_name("golden_keys.json")
-EXPERIMENTS = sorted(p for p in (ROOT / "experiments").rglob("*.yaml") if "sweeps" not in p.parts)
+# the ledger's step specs are generated from the specs pinned here and service.protocol
+# (tests/service/test_reference_protocol.py checks that the committed ones are current)
+EXPERIMENTS = sorted(
+    p
+    for p in (ROOT / "experiments").rglob("*.yaml")
+    if "sweeps" not in p.parts and "ledger" not in p.parts
+)
 SWEEPS = sorted((ROOT / "experiments" / "sweeps").glob("*.yaml"))
 
 

@@ -25,5 +25,8 @@ def test_experiment_spec_is_valid(path: Path) -> None:
     assert plan(spec), f"{path.name} plans no jobs"
     if path.parent.name == "thesis":
         assert spec.name.startswith("thesis-")
-        assert spec.agents.seeds == 25 and spec.evaluation.episodes == 250
+        # 250 episodes (§5.1), 100 in the script behind the LunarLander CC-NN figure
+        # (foty-hub/msc_thesis@9374447:notebooks/cartpole/test_kernel_idea.py#L194)
+        episodes = 100 if "ccnn-kernel" in spec.name else 250
+        assert spec.agents.seeds == 25 and spec.evaluation.episodes == episodes
         assert spec.evaluation.shift.values == "thesis" and thesis_grid(spec.env).size >= 15

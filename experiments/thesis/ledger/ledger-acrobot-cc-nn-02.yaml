@@ -1,0 +1,35 @@
+# ledger step 2 of Acrobot-v1 cc-nn: restores seed filter
+name: ledger-acrobot-cc-nn-02
+env: Acrobot-v1
+agents:
+  algos:
+  - dqn
+  seeds: 25
+  preset: thesis
+  nominal_episodes: 100
+  threshold: -100.0
+calibration:
+  transitions: 10000
+  methods:
+  - name: cc-nn
+    alpha: 0.1
+    k: 50
+    max_distance_quantile: 0.9
+    quantile: reference
+    truncation_as_terminal: true
+    action_as_feature: true
+    options:
+      winsorise: 0.01
+      fallback: max_score
+evaluation:
+  episodes: 250
+  shift:
+    param: LINK_LENGTH_1
+    values: thesis
+  r_min: -210.0
+  below_r_min: keep
+  pairing: unpaired
+report:
+  reps: 50000
+  level: 0.95
+  seed: 0

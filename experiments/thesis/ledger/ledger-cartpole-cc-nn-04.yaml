@@ -1,0 +1,32 @@
+# ledger step 4 of CartPole-v1 cc-nn: restores unpaired episodes
+name: ledger-cartpole-cc-nn-04
+env: CartPole-v1
+agents:
+  algos:
+  - dqn
+  seeds: 25
+  preset: thesis
+  nominal_episodes: 100
+calibration:
+  transitions: 10000
+  methods:
+  - name: cc-nn
+    alpha: 0.1
+    k: 50
+    max_distance_quantile: 0.9
+    quantile: reference
+    truncation_as_terminal: true
+    action_as_feature: true
+    options:
+      winsorise: 0.01
+      fallback: max_score
+evaluation:
+  episodes: 250
+  shift:
+    param: length
+    values: thesis
+report:
+  reps: 50000
+  level: 0.95
+  seed: 0
+physics: reference

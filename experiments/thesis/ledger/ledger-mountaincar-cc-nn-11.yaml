@@ -1,0 +1,25 @@
+# ledger step 11 of MountainCar-v0 cc-nn: restores fallback = largest score
+name: ledger-mountaincar-cc-nn-11
+env: MountainCar-v0
+agents:
+  algos:
+  - dqn
+  seeds: 25
+  preset: thesis
+  nominal_episodes: 100
+calibration:
+  transitions: 10000
+  methods:
+  - name: cc-nn
+    alpha: 0.1
+    k: 50
+    max_distance_quantile: 0.9
+evaluation:
+  episodes: 250
+  shift:
+    param: gravity
+    values: thesis
+report:
+  reps: 50000
+  level: 0.95
+  seed: 0

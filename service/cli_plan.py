@@ -1,0 +1,118 @@
+"""``ccalib plan``: an experiment's job DAG, its CPU time and its wall time on N CPUs, with
+nothing run and nothing written (the results database, if there is one, is opened read-only).
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.table import Table
+
+from service.cli_common import Db, Workspace_, fail, spec_or_exit
+from service.console import out
+from service.costs import JobEstimate, Rates, after, by_kind, estimate, unique, wall_time
+
+
+def _duration(seconds: float) -> str:
+    """``seconds`` as s, min or h, 2-3 significant digits."""
+    if seconds < 120:
+        return f"{seconds:.1f} s"
+    if seconds < 7200:
+        return f"{seconds / 60:.1f} min"
+    return f"{seconds / 3600:.2f} h"
+
+
+def _store_facts(db_url: str, keys: list[str]) -> tuple[Rates, set[str], str]:
+    """Rates from the store's finished jobs and which of ``keys`` are done, read-only; no
+    database yet: no measurements (and nothing is created)."""
+    from sqlalchemy.engine import make_url
+    from sqlalchemy.orm import Session
+
+    from service.queries import done_keys, finished_jobs
+    from service.store import make_engine
+
+    u = make_url(db_url)
+    if u.get_backend_name() == "sqlite" and not Path(u.database or "").exists():
+        return Rates({}), set(), "no results database yet"
+    engine = make_engine(db_url, readonly=True)
+    try:
+        with Session(engine) as s:
+            rows = finished_jobs(s)
+            done = done_keys(s, keys)
+    finally:
+        engine.dispose()
+    return Rates.from_finished(rows), done, f"{len(rows)} finished jobs in the store"
+
+
+def plan_estimates(spec_paths: list[Path], db_url: str) -> tuple[list[JobEstimate], str]:
+    """Every job of the specs (shared jobs once), each with its expected CPU seconds."""
+    from service.planner import plan
+
+    specs = [spec_or_exit(p) for p in spec_paths]  # exit 2 on an invalid spec
+    jobs = unique((j, s.evaluation.chunks) for s in specs for j in plan(s))
+    rates, done, facts = _store_facts(db_url, [j.key for j, _ in jobs])
+    return estimate(jobs, rates, done), facts
+
+
+def plan_table(estimates: list[JobEstimate]) -> Table:
+    deps = after(estimates)
+    table = Table(title="jobs by kind")
+    for col in ("kind", "after", "jobs", "done", "CPU/job", "CPU left", "rates from"):
+        left = col in ("kind", "after", "rates from")
+        wraps = col == "rates from"  # the one column that may wrap, by word
+        table.add_column(
+            col,
+            justify="left" if left else "right",
+            no_wrap=not wraps,
+            min_width=10 if wraps else 4,
+        )
+    for row in by_kind(estimates):
+        table.add_row(
+            row["kind"],
+            ", ".join(deps.get(row["kind"], [])) or "-",
+            str(row["jobs"]),
+            str(row["done"]),
+            _duration(row["cpu_s_per_job"]),
+            _duration(row["remaining_cpu_s"]),
+            row["source"],
+        )
+    return table
+
+
+def plan(
+    spec_paths: Annotated[
+        list[Path], typer.Argument(metavar="SPEC.yaml...", help="Experiment spec(s)")
+    ],
+    cpus: Annotated[
+        int | None, typer.Option("--cpus", min=1, help="CPUs [default: this machine's]")
+    ] = None,
+    workspace: Workspace_ = None,
+    db: Db = None,
+) -> None:
+    """The job DAG of experiments by kind, its CPU time and its wall time on N CPUs (nothing
+    is run; finished jobs in the store count as done and give the CPU time per job)."""
+    from service.workspace import Workspace
+
+    n = cpus or os.cpu_count() or 1
+    ws = Workspace.resolve(workspace, db, None)  # paths only: opens nothing
+    try:
+        estimates, facts = plan_estimates(spec_paths, ws.db_url)
+    except FileNotFoundError as exc:
+        raise fail(f"error: {exc}", 2) from None
+    out.print(plan_table(estimates))
+    _print_wall(estimates, n, facts)
+
+
+def _print_wall(estimates: list[JobEstimate], n: int, facts: str) -> None:
+    w = wall_time(estimates, n)
+    out.print(
+        f"CPU time to do: {_duration(w.total_cpu_s)} ({facts})\n"
+        f"wall time on {n} CPU(s): {_duration(w.seconds)} = max(CPU / {n} = "
+        f"{_duration(w.total_cpu_s / n)}, critical path = {_duration(w.critical_path_s)}, "
+        f"driver = {_duration(w.driver_s)})",
+        markup=False,
+        highlight=False,
+    )

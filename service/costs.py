@@ -1,0 +1,206 @@
+"""The cost model behind ``ccalib plan``: CPU time per job and wall time on N CPUs.
+
+A job's CPU time is its size (``units``: env steps to train, transitions to calibrate on,
+episodes to evaluate) times a rate in CPU seconds per unit. The rate of a job's group (kind,
+env, variant: the algo of a train job, the method of a calibrate or evaluate job) is the
+median over finished jobs of that group in the store (:func:`service.queries.finished_jobs`);
+with none, of its kind and env; with none, :data:`BENCHMARK_RATES` (benchmarks/results/).
+The wall time on N CPUs is the larger of total / N and the critical path, evaluation jobs
+counted as split along their grid (service/chunks.py). docs/scaling.md checks it.
+"""
+
+from __future__ import annotations
+
+import statistics
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+from service.chunks import Chunks
+from service.jobs import JOB_KINDS, PlannedJob
+
+# CPU seconds per unit on this machine, from benchmarks/results/ (one torch thread):
+# train, per env step: training.md "projected s per seed" / "full run: steps";
+# calibrate, per transition: the thesis CartPole jobs (10,000 transitions, two collections and
+#   a fit: 4-9 s each), other envs scaled by their sim's step cost and CC-NN's index cost;
+# evaluate, per episode: evaluation.md's batched cost per step (1 / steps/s) plus the
+#   calibrator's offsets per state (calibration.md, batch 250), times steps per episode
+#   (evaluation.md's; LunarLander: ~340, the trained agents' from the README's protocol cost).
+BENCHMARK_RATES: dict[tuple[str, str], dict[str, float]] = {
+    ("train", "CartPole-v1"): {"dqn": 90 / 50_176, "ddqn": 81 / 50_176, "cql": 75 / 50_176},
+    ("train", "MountainCar-v0"): {"dqn": 214 / 120_000, "ddqn": 230 / 120_000, "cql": 259 / 120_000},
+    ("train", "Acrobot-v1"): {"dqn": 378 / 100_000, "ddqn": 393 / 100_000, "cql": 305 / 100_000},
+    ("train", "LunarLander-v3"): {"dqn": 91 / 100_000, "ddqn": 127 / 100_000, "cql": 97 / 100_000},
+    ("calibrate", "CartPole-v1"): {"cc-disc": 5.0e-4, "cc-nn": 6.0e-4},
+    ("calibrate", "MountainCar-v0"): {"cc-disc": 5.0e-4, "cc-nn": 6.0e-4},
+    ("calibrate", "Acrobot-v1"): {"cc-disc": 5.0e-4, "cc-nn": 1.0e-3},
+    ("calibrate", "LunarLander-v3"): {"cc-disc": 1.0e-3, "cc-nn": 1.5e-3},
+    ("evaluate", "CartPole-v1"): {"none": 2.0e-3, "cc-disc": 2.1e-3, "cc-nn": 8.8e-3},
+    ("evaluate", "MountainCar-v0"): {"none": 6.1e-4, "cc-disc": 6.5e-4, "cc-nn": 3.3e-3},
+    ("evaluate", "Acrobot-v1"): {"none": 2.6e-3, "cc-disc": 2.7e-3, "cc-nn": 2.2e-2},
+    ("evaluate", "LunarLander-v3"): {"none": 1.0e-1, "cc-disc": 1.0e-1, "cc-nn": 1.2e-1},
+}  # fmt: skip
+
+
+DRIVER_S_PER_JOB = 0.24
+"""The driver's own seconds per job (claim, submit, record, ratios, MLflow): one process, so a
+serial floor on the wall time; benchmarks/results/scheduler.md, 2 workers + MLflow."""
+
+
+@dataclass(frozen=True)
+class Group:
+    kind: str
+    env: str
+    variant: str  # algo (train), method (calibrate, evaluate; "none": uncalibrated)
+
+
+def units(kind: str, payload: Mapping[str, Any]) -> float:
+    """A job's size: env steps (train), transitions (calibrate), episodes (evaluate)."""
+    if kind == "train":
+        return float(payload["hparams"]["total_timesteps"])
+    if kind == "calibrate":
+        return float(payload["transitions"])
+    return float(len(payload["values"]) * payload["episodes"])
+
+
+def group(kind: str, payload: Mapping[str, Any], methods: Mapping[str, str]) -> Group:
+    """A job's group; ``methods``: calibrate job key -> its method (for evaluate jobs)."""
+    if kind == "train":
+        return Group(kind, payload["env"], payload["algo"])
+    if kind == "calibrate":
+        return Group(kind, payload["env"], payload["method"])
+    cal = payload.get("calibrator")
+    return Group(kind, payload["env"], "none" if cal is None else methods.get(cal, "?"))
+
+
+@dataclass(frozen=True)
+class Rates:
+    """CPU seconds per unit by group, measured in the store."""
+
+    measured: dict[Group, list[float]]
+
+    @classmethod
+    def from_finished(cls, rows: Iterable[tuple[str, str, dict[str, Any], float]]) -> Rates:
+        """Rates from finished jobs (key, kind, payload, CPU seconds), see queries.finished_jobs."""
+        rows = list(rows)
+        methods = {k: p["method"] for k, kind, p, _ in rows if kind == "calibrate"}
+        measured: dict[Group, list[float]] = {}
+        for _, kind, payload, seconds in rows:
+            measured.setdefault(group(kind, payload, methods), []).append(
+                seconds / max(units(kind, payload), 1.0)
+            )
+        return cls(measured)
+
+    def rate(self, g: Group) -> tuple[float, str]:
+        """(CPU seconds per unit, where it came from) for group ``g``."""
+        if g in self.measured:
+            return statistics.median(self.measured[g]), "store"
+        same_env = [r for h, rs in self.measured.items() if (h.kind, h.env) == (g.kind, g.env)
+                    for r in rs]  # fmt: skip
+        if same_env:
+            return statistics.median(same_env), "store (kind, env)"
+        bench = BENCHMARK_RATES.get((g.kind, g.env), {})
+        if g.variant in bench:
+            return bench[g.variant], "benchmarks"
+        return max(bench.values(), default=1.0e-3), "benchmarks (kind, env)"
+
+
+@dataclass(frozen=True)
+class JobEstimate:
+    job: PlannedJob
+    group: Group
+    cpu_s: float
+    source: str
+    done: bool
+    chunks: Chunks = 1  # the experiment's evaluation.chunks
+
+
+def estimate(
+    jobs: Sequence[tuple[PlannedJob, Chunks]], rates: Rates, done: set[str]
+) -> list[JobEstimate]:
+    """Each planned job's (with its experiment's ``evaluation.chunks``) expected CPU seconds;
+    ``done``: keys already finished in the store."""
+    methods = {j.key: j.payload["method"] for j, _ in jobs if j.kind == "calibrate"}
+    out = []
+    for j, chunks in jobs:
+        g = group(j.kind, j.payload, methods)
+        r, source = rates.rate(g)
+        cpu_s = r * units(j.kind, j.payload)
+        out.append(JobEstimate(j, g, cpu_s, source, j.key in done, chunks))
+    return out
+
+
+def split(e: JobEstimate, cpus: int) -> int:
+    """How many ways an evaluation job splits on ``cpus`` CPUs when it runs alone."""
+    if e.job.kind != "evaluate":
+        return 1
+    n_values = len(e.job.payload["values"])
+    most = n_values if e.chunks == "auto" else int(e.chunks)
+    return max(1, min(most, n_values, cpus))
+
+
+def critical_path(estimates: Sequence[JobEstimate], cpus: int) -> float:
+    """The longest chain of remaining jobs (parents before children), in seconds."""
+    longest: dict[str, float] = {}
+    for e in estimates:  # the planner lists parents first
+        own = 0.0 if e.done else e.cpu_s / split(e, cpus)
+        longest[e.job.key] = own + max((longest.get(p, 0.0) for p in e.job.parents), default=0)
+    return max(longest.values(), default=0.0)
+
+
+@dataclass(frozen=True)
+class WallTime:
+    cpus: int
+    total_cpu_s: float
+    critical_path_s: float
+    driver_s: float = 0.0  # the driver's serial work: jobs x DRIVER_S_PER_JOB
+
+    @property
+    def seconds(self) -> float:
+        return max(self.total_cpu_s / self.cpus, self.critical_path_s, self.driver_s)
+
+
+def wall_time(estimates: Sequence[JobEstimate], cpus: int) -> WallTime:
+    """Expected wall time of the remaining jobs on ``cpus`` CPUs: the largest of the CPU time
+    over ``cpus``, the critical path, and the one driver's own work."""
+    left = [e for e in estimates if not e.done]
+    total = sum(e.cpu_s for e in left)
+    return WallTime(cpus, total, critical_path(estimates, cpus), len(left) * DRIVER_S_PER_JOB)
+
+
+def by_kind(estimates: Sequence[JobEstimate]) -> list[dict[str, Any]]:
+    """One row per job kind: jobs, done, CPU seconds per job (mean), remaining CPU seconds,
+    and where the rates came from."""
+    rows = []
+    for kind in JOB_KINDS:
+        es = [e for e in estimates if e.job.kind == kind]
+        if not es:
+            continue
+        rows.append(
+            {
+                "kind": kind,
+                "jobs": len(es),
+                "done": sum(e.done for e in es),
+                "cpu_s_per_job": sum(e.cpu_s for e in es) / len(es),
+                "remaining_cpu_s": sum(e.cpu_s for e in es if not e.done),
+                "source": ", ".join(sorted({e.source for e in es})),
+            }
+        )
+    return rows
+
+
+def unique(jobs: Iterable[tuple[PlannedJob, Chunks]]) -> list[tuple[PlannedJob, Chunks]]:
+    """Jobs by key, first occurrence kept (experiments share jobs: the same work once)."""
+    seen: dict[str, tuple[PlannedJob, Chunks]] = {}
+    for j, chunks in jobs:
+        seen.setdefault(j.key, (j, chunks))
+    return list(seen.values())
+
+
+def after(estimates: Sequence[JobEstimate]) -> dict[str, list[str]]:
+    """The DAG by kind: per kind, the kinds its jobs wait for."""
+    kinds = {e.job.key: e.job.kind for e in estimates}
+    deps: dict[str, set[str]] = {}
+    for e in estimates:
+        deps.setdefault(e.job.kind, set()).update(kinds.get(p, "?") for p in e.job.parents)
+    return {k: sorted(v, key=JOB_KINDS.index) for k, v in deps.items()}

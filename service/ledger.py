@@ -1,0 +1,226 @@
+"""Where each published number comes from: the ledger of the thesis reproduction.
+
+For each published number (env, method) the ledger starts from the full reference protocol
+(``protocol: reference`` on the number's base spec, step 0) and restores the thesis-code
+choices of :func:`service.protocol.choices_for` to ccalib's defaults one at a time, in
+order; the last step is the base spec itself, i.e. ccalib's defaults. Each step is an
+experiment spec; steps that change only statistics reuse every job (content keys).
+
+    python -m service.ledger specs [--out experiments/thesis/ledger]
+    ccalib run experiments/thesis/ledger/<step>.yaml ...       # the runs
+    python -m service.ledger collect -w WORKSPACE [--out results/thesis/ledger.csv]
+"""
+
+from __future__ import annotations
+
+import argparse
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+import yaml
+
+from service.protocol import Choice, choices_for, reference_of, restored
+from service.spec import parse_spec, read_yaml
+
+ROOT = Path(__file__).resolve().parents[1]
+THESIS = ROOT / "experiments" / "thesis"
+SPECS = THESIS / "ledger"
+COLUMNS = ["env", "method", "step", "change", "headline", "ci_lo", "ci_hi", "n_seeds",
+           "published", "published_lo", "published_hi", "experiment", "interval"]  # fmt: skip
+
+
+@dataclass(frozen=True)
+class Entry:
+    """One published number: its env and method, the base spec (ccalib's settings for it)
+    and the published headline with its interval (docs/thesis.md#published-numbers)."""
+
+    env: str
+    method: str
+    base: str  # a file name under experiments/thesis (or an absolute path)
+    published: tuple[float, float, float]
+    short: str
+
+    def base_spec(self) -> dict[str, Any]:
+        """The base spec with the published methods only (no labelled variants, e.g. test-time
+        adaptation), whose every choice is ccalib's default."""
+        spec = read_yaml(THESIS / self.base)
+        methods = spec["calibration"]["methods"]
+        kept = [m for m in methods if m.get("label", m["name"]) == m["name"]]
+        return {**spec, "calibration": {**spec["calibration"], "methods": kept}}
+
+
+LEDGER: tuple[Entry, ...] = (
+    Entry("CartPole-v1", "cc-disc", "cartpole-dqn.yaml", (1.696, 1.295, 3.501), "cartpole"),
+    Entry("CartPole-v1", "cc-nn", "cartpole-dqn.yaml", (1.074, 0.987, 1.372), "cartpole"),
+    Entry("MountainCar-v0", "cc-disc", "mountaincar-dqn.yaml", (1.226, 1.029, 1.527), "mountaincar"),
+    Entry("MountainCar-v0", "cc-nn", "mountaincar-dqn.yaml", (1.075, 1.007, 1.242), "mountaincar"),
+    Entry("Acrobot-v1", "cc-disc", "acrobot-dqn.yaml", (1.005, 0.994, 1.017), "acrobot"),
+    Entry("Acrobot-v1", "cc-nn", "acrobot-dqn.yaml", (0.943, 0.907, 0.976), "acrobot"),
+    Entry("LunarLander-v3", "cc-nn", "lunarlander-ccnn-kernel-k25.yaml", (1.108, 0.87, 1.75),
+          "lunarlander-k25"),
+    Entry("LunarLander-v3", "cc-nn", "lunarlander-ccnn-kernel-k50.yaml", (1.108, 0.87, 1.75),
+          "lunarlander-k50"),
+)  # fmt: skip
+"""The seven published numbers the ledger accounts for (LunarLander with k 25 and 50)."""
+
+
+@dataclass(frozen=True)
+class Step:
+    entry: Entry
+    index: int
+    change: str  # the choice restored at this step ("" at step 0)
+    spec: dict[str, Any]
+
+    @property
+    def name(self) -> str:
+        return str(self.spec["name"])
+
+
+def _applies(choice: Choice, reference: dict[str, Any]) -> bool:
+    """Whether restoring ``choice`` changes the expanded spec (no step where the reference
+    protocol sets nothing, e.g. CartPole's threshold, which Table B.3 and the notebook share)."""
+    return restored(reference, [choice]) != restored(reference, [])
+
+
+def steps(entry: Entry) -> list[Step]:
+    """The ledger's steps for ``entry``: step 0 the full reference protocol, then one choice
+    restored per step; the last step has ccalib's defaults (the base spec's jobs for the
+    entry's method).
+
+    While the seed filter is the notebook's, every method of the base spec stays in the spec
+    (the filter reads all their policies); from the step that restores it on, only the entry's
+    method is kept, so the other method's jobs are not redone at every step.
+    """
+    base = entry.base_spec()
+    reference = reference_of(base)
+    done: list[Choice] = []
+    out = [Step(entry, 0, "", _named(restored(reference, []), entry, 0))]
+    for choice in choices_for(entry.method):
+        if not _applies(choice, reference):
+            continue
+        done.append(choice)
+        spec = restored(reference, done)
+        if "seed filter" in (c.name for c in done):
+            spec = _only(spec, entry.method)
+        out.append(Step(entry, len(out), choice.name, _named(spec, entry, len(out))))
+    return out
+
+
+def _only(spec: dict[str, Any], method: str) -> dict[str, Any]:
+    """``spec`` with the calibration methods called ``method`` alone."""
+    cal = dict(spec["calibration"])
+    cal["methods"] = [m for m in cal["methods"] if m.get("label", m.get("name")) == method]
+    return {**spec, "calibration": cal}
+
+
+def _named(spec: dict[str, Any], entry: Entry, index: int) -> dict[str, Any]:
+    return {**spec, "name": f"ledger-{entry.short}-{entry.method}-{index:02d}"}
+
+
+def write_specs(out: Path = SPECS) -> list[Path]:
+    """Write every step of every entry as a spec file (validated first); returns the paths."""
+    out.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for entry in LEDGER:
+        for step in steps(entry):
+            parse_spec(step.spec)  # a step that does not validate is a bug here
+            path = out / f"{step.name}.yaml"
+            header = f"# ledger step {step.index} of {entry.env} {entry.method}: "
+            header += (
+                f"restores {step.change}\n" if step.change else "the full reference protocol\n"
+            )
+            path.write_text(header + yaml.safe_dump(step.spec, sort_keys=False))
+            paths.append(path)
+    return paths
+
+
+def collect(store: Any, entries: tuple[Entry, ...] | list[Entry] = LEDGER) -> pd.DataFrame:
+    """The ledger rows of every step of ``entries`` whose experiment is in ``store``."""
+    from service.report import build_report
+
+    rows = []
+    for entry in entries:
+        for step in steps(entry):
+            if store.experiment(step.name) is None:
+                continue
+            rep = build_report(store, step.name)
+            thesis = rep.spec.report.thesis_interval
+            table = rep.thesis_headline() if thesis else rep.headline()
+            h = table.get(f"dqn/{entry.method}")
+            if h is None:
+                continue
+            rows.append({
+                "env": entry.env, "method": entry.method, "step": step.index,
+                "change": step.change or "full reference protocol",
+                "headline": h["iqm"], "ci_lo": h["ci_lo"], "ci_hi": h["ci_hi"],
+                "n_seeds": h["n_seeds"], "published": entry.published[0],
+                "published_lo": entry.published[1], "published_hi": entry.published[2],
+                "experiment": step.name, "interval": "mean of bounds" if thesis else "bootstrap",
+            })  # fmt: skip
+    return pd.DataFrame(rows, columns=COLUMNS)
+
+
+def draw(frame: pd.DataFrame, path: Path) -> list[Path]:
+    """One row of bars per published number (``frame``: :func:`collect`'s rows): each step's
+    headline with its interval, the published value as a line and its interval shaded.
+    Writes ``path`` (.png) and its .svg; returns both paths."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    groups = list(frame.groupby(["env", "method"], sort=False))
+    fig, axes = plt.subplots(len(groups), 1, figsize=(9, 2.2 * max(len(groups), 1)), squeeze=False)
+    for ax, ((env, method), g) in zip(axes[:, 0], groups, strict=True):
+        g = g.sort_values("step")
+        x = range(len(g))
+        err = [g["headline"] - g["ci_lo"], g["ci_hi"] - g["headline"]]
+        colours = ["tab:orange" if i == "mean of bounds" else "tab:blue" for i in g["interval"]]
+        ax.bar(x, g["headline"] - 1.0, bottom=1.0, color=colours, alpha=0.8, yerr=err, capsize=3)
+        pub = g.iloc[0]
+        ax.axhspan(pub["published_lo"], pub["published_hi"], color="0.85", zorder=0)
+        ax.axhline(pub["published"], color="black", linewidth=1.2, label="published")
+        ax.axhline(1.0, color="0.4", linewidth=0.6)
+        ax.set_xticks(list(x), [f"{s}: {c}" for s, c in zip(g["step"], g["change"], strict=True)],
+                      rotation=30, ha="right", fontsize=7)  # fmt: skip
+        ax.set_title(f"{env} {method}", fontsize=9, loc="left")
+        ax.set_ylabel("IQM ratio", fontsize=8)
+    fig.tight_layout()
+    out = [path.with_suffix(".png"), path.with_suffix(".svg")]
+    for p in out:
+        fig.savefig(p, dpi=110)
+    plt.close(fig)
+    return out
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(prog="python -m service.ledger", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+    p_specs = sub.add_parser("specs", help="write the step specs")
+    p_specs.add_argument("--out", type=Path, default=SPECS)
+    p_collect = sub.add_parser("collect", help="the ledger CSV from a workspace")
+    p_collect.add_argument("-w", "--workspace", type=Path, required=True)
+    p_collect.add_argument("--out", type=Path, default=ROOT / "results" / "thesis" / "ledger.csv")
+    p_draw = sub.add_parser("figure", help="draw the ledger CSV")
+    p_draw.add_argument("csv", type=Path, nargs="?", default=ROOT / "results/thesis/ledger.csv")
+    args = parser.parse_args(argv)
+    if args.command == "figure":
+        for path in draw(pd.read_csv(args.csv), args.csv.with_suffix(".png")):
+            print(path)
+        return
+    if args.command == "specs":
+        for path in write_specs(args.out):
+            print(path.relative_to(ROOT) if path.is_relative_to(ROOT) else path)
+        return
+    from service.workspace import Workspace
+
+    with Workspace.resolve(args.workspace) as ws:
+        frame = collect(ws.store())
+    frame.to_csv(args.out, index=False, float_format="%.4f")
+    print(frame.to_string(index=False))
+
+
+if __name__ == "__main__":
+    main()
