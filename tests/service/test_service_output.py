@@ -93,7 +93,8 @@ def test_a_cli_process_keeps_only_its_own_lines_on_the_terminal(tmp_path: Path) 
         cwd=ROOT, capture_output=True, text=True, timeout=60,
     )  # fmt: skip
     assert proc.returncode == 0, proc.stderr
-    log = next((tmp_path / "logs").glob("ccalib-*.log"))
+    # the probe routes twice: the first log (names sort by time) is the one it printed
+    log = min((tmp_path / "logs").glob("ccalib-*.log"))
     assert proc.stdout == f"own stdout line\nafter: {log}\n"
     assert proc.stderr == (
         f"own stderr line\nwarning: own warning\nlog: {log}\nthe terminal is back after an error\n"
