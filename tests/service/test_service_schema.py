@@ -59,7 +59,14 @@ def test_schemas_are_valid_and_self_describing() -> None:
         assert title in schema["title"] and schema["description"]
         assert schema["additionalProperties"] is False
     props = experiment_schema()["properties"]
-    assert props["env"]["enum"] == ["CartPole-v1", "MountainCar-v0", "Acrobot-v1", "LunarLander-v3"]
+    # any registered gymnasium id is valid (env_module registers one): the built-ins are examples
+    assert props["env"]["examples"] == [
+        "CartPole-v1",
+        "MountainCar-v0",
+        "Acrobot-v1",
+        "LunarLander-v3",
+    ]
+    assert "enum" not in props["env"]
     assert "description" in props["name"] and "description" in props["physics"]
 
 
@@ -109,7 +116,6 @@ def test_schema_rejects_the_typos_the_models_reject(
 @pytest.mark.parametrize(
     ("path", "value"),
     [
-        ("env", "Pong-v5"),
         ("physics", "magic"),
         ("agents.algos", ["ppo"]),
         ("agents.seeds", "three"),
