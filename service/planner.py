@@ -54,8 +54,8 @@ def _env_entries(spec: ExperimentSpec) -> dict[str, Any]:
     return extra
 
 
-def _imported_trains(spec: ExperimentSpec) -> list[tuple[str, int, dict[str, Any], PlannedJob]]:
-    """(algo, seed, hparams, train job) of every model-provided agent: its "train" job
+def _imported_trains(spec: ExperimentSpec) -> list[tuple[dict[str, Any], PlannedJob]]:
+    """(hparams, train job) of every model-provided agent: its "train" job
     screens the given model, keyed by the sha256 of its bytes (not by its file name)."""
     out = []
     for m in spec.imported_models():
@@ -63,12 +63,12 @@ def _imported_trains(spec: ExperimentSpec) -> list[tuple[str, int, dict[str, Any
         payload = {"env": spec.env, "physics": "consistent", "algo": m.algo, "seed": m.seed,
                    "hparams": hparams, "nominal_episodes": spec.agents.nominal_episodes,
                    "model": {"sha256": m.sha256}, **_env_entries(spec)}  # fmt: skip
-        out.append((m.algo, m.seed, hparams, _job("train", payload)))
+        out.append((hparams, _job("train", payload)))
     return out
 
 
-def _trained(spec: ExperimentSpec) -> list[tuple[str, int, dict[str, Any], PlannedJob]]:
-    """(algo, seed, hparams, train job) of every agent of the experiment."""
+def _trained(spec: ExperimentSpec) -> list[tuple[dict[str, Any], PlannedJob]]:
+    """(hparams, train job) of every agent of the experiment."""
     from ccalib.agents import resolve_hparams
 
     if spec.agents.models is not None:
@@ -94,7 +94,7 @@ def _trained(spec: ExperimentSpec) -> list[tuple[str, int, dict[str, Any], Plann
                     **_randomise(spec),
                 },
             )
-            out.append((algo, seed, hparams, train))
+            out.append((hparams, train))
     return out
 
 
@@ -107,7 +107,7 @@ def plan(spec: ExperimentSpec) -> list[PlannedJob]:
     # a keyword shift makes the env anew per value: evaluations say so
     kwarg = spec.evaluation.shift.kwarg is not None
     env_eval = {**env, "shift_kind": "kwarg"} if kwarg else env
-    for _, _, hparams, train in _trained(spec):
+    for hparams, train in _trained(spec):
         jobs.append(train)
         evaluation = {
             **env_eval,
