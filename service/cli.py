@@ -38,7 +38,9 @@ db_app = typer.Typer(help="Results database maintenance.", no_args_is_help=True)
 app.add_typer(db_app, name="db")
 
 
-def _execute(spec, ws, ray_address: str | None, num_cpus: int | None, progress: bool) -> int:  # noqa: ANN001
+def _execute(specs, ws, ray_address: str | None, num_cpus: int | None, progress: bool) -> int:  # noqa: ANN001
+    """Run ``specs`` one after another in one driver and one Ray, printing each report; the
+    exit code is 1 when any experiment has a failed job."""
     from service.progress import ProgressDisplay
     from service.queries import job_failures
     from service.report import build_report
@@ -48,6 +50,7 @@ def _execute(spec, ws, ray_address: str | None, num_cpus: int | None, progress: 
         ray_target(ray_address)
     except ValueError as exc:
         raise fail(str(exc), 2) from None
+    code = 0
     with routed_output(ws.logs, (out, err)) as log:  # third-party output: to the log file only
         store = ws.store()
         # every path is absolute from here on; a Ray job's working dir (the cwd) can be cleaned
@@ -55,17 +58,20 @@ def _execute(spec, ws, ray_address: str | None, num_cpus: int | None, progress: 
         os.chdir(ws.root)
         tracker = ws.tracker()
         out.print(init_ray(ray_address, num_cpus=num_cpus), markup=False, highlight=False)
-        with ProgressDisplay(out, enabled=progress) as display:
-            driver = Driver(store, ws.artefacts(), tracker, on_progress=display.update)
-            summary = driver.run(spec)
-        rep = build_report(store, spec.name, ws.artefacts())
-        folder = _write_report(ws, rep, ws.reports)
-        print_report(rep)
-        for kind, key, error in job_failures(store, summary.experiment_id):
-            err.print(f"{kind} job {key[:12]}: {error}", markup=False)
-        for line in closing_lines(summary, ws, folder / "report.md", log):
-            out.print(line, markup=False, highlight=False)
-    return 0 if summary.ok else 1
+        for spec in specs:
+            with exit_if_database_away(spec.name):
+                with ProgressDisplay(out, enabled=progress) as display:
+                    driver = Driver(store, ws.artefacts(), tracker, on_progress=display.update)
+                    summary = driver.run(spec)
+                rep = build_report(store, spec.name, ws.artefacts())
+                folder = _write_report(ws, rep, ws.reports)
+            print_report(rep)
+            for kind, key, error in job_failures(store, summary.experiment_id):
+                err.print(f"{kind} job {key[:12]}: {error}", markup=False)
+            for line in closing_lines(summary, ws, folder / "report.md", log):
+                out.print(line, markup=False, highlight=False)
+            code = max(code, 0 if summary.ok else 1)
+    return code
 
 
 def _write_report(ws, rep, reports_dir: Path) -> Path:  # noqa: ANN001
@@ -79,7 +85,9 @@ def _write_report(ws, rep, reports_dir: Path) -> Path:  # noqa: ANN001
 
 @app.command()
 def run(
-    spec_path: Annotated[Path, typer.Argument(metavar="SPEC.yaml", help="Experiment spec")],
+    spec_paths: Annotated[
+        list[Path], typer.Argument(metavar="SPEC.yaml...", help="Experiment spec(s)")
+    ],
     workspace: Workspace_ = None,
     db: Db = None,
     mlflow: Mlflow = None,
@@ -87,10 +95,12 @@ def run(
     num_cpus: Annotated[int | None, typer.Option(help="CPUs of the local Ray")] = None,
     progress: Annotated[bool, typer.Option(help="Live progress display")] = True,
 ) -> None:
-    """Run an experiment (finished jobs are reused), then print its report."""
-    spec = spec_or_exit(spec_path)  # validated before anything is written
-    with exit_if_database_away(spec.name), open_workspace(workspace, db, mlflow) as ws:
-        code = _execute(spec, ws, ray_address, num_cpus, progress)
+    """Run experiments one after another (finished jobs are reused), printing each report.
+
+    Several specs share one driver and one Ray, which saves the start-up (~30 s) per spec."""
+    specs = [spec_or_exit(path) for path in spec_paths]  # all validated before anything is written
+    with exit_if_database_away(specs[0].name), open_workspace(workspace, db, mlflow) as ws:
+        code = _execute(specs, ws, ray_address, num_cpus, progress)
     raise typer.Exit(code)
 
 
@@ -173,7 +183,7 @@ def resume(
             store.unblock(exp.id)
         spec = ExperimentSpec.model_validate(exp.spec)
         spec.imported_models()  # model files are read before the driver leaves the cwd
-        code = _execute(spec, ws, ray_address, num_cpus, progress)
+        code = _execute([spec], ws, ray_address, num_cpus, progress)
     raise typer.Exit(code)
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -118,10 +119,10 @@ def test_invalid_specs_name_the_field(spec: dict[str, Any], field: str, words: s
     assert words in message, message
 
 
-def _cli(*args: str, cwd: Path) -> subprocess.CompletedProcess[str]:
+def _cli(*args: str, cwd: Path, timeout: int = 120) -> subprocess.CompletedProcess[str]:
     return subprocess.run(
         [sys.executable, "-m", "service.cli", *args],
-        cwd=cwd, capture_output=True, text=True, timeout=120,
+        cwd=cwd, capture_output=True, text=True, timeout=timeout,
     )  # fmt: skip
 
 
@@ -153,6 +154,33 @@ def test_cli_rejects_bad_spec_with_exit_2_and_writes_nothing(
         assert f"  {field}: " in proc.stderr, proc.stderr
     assert not workspace.exists()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.yaml"]
+
+
+def test_cli_run_checks_every_spec_before_running_any(tmp_path: Path) -> None:
+    good, bad = tmp_path / "good.yaml", tmp_path / "bad.yaml"
+    good.write_text(yaml.safe_dump(TINY_SPEC))
+    bad.write_text(yaml.safe_dump(_with("calibration.methods.0.alpha", 1.5)))
+    proc = _cli("run", str(good), str(bad), "--workspace", str(tmp_path / "ws"), cwd=tmp_path)
+    assert proc.returncode == 2, proc.stderr
+    assert "  calibration.methods.0.alpha: " in proc.stderr
+    assert not (tmp_path / "ws").exists()  # the good spec first did not run either
+
+
+def test_cli_run_runs_several_specs_in_one_driver(tmp_path: Path) -> None:
+    first, second = tmp_path / "first.yaml", tmp_path / "second.yaml"
+    first.write_text(yaml.safe_dump({**TINY_SPEC, "name": "first"}))
+    second.write_text(yaml.safe_dump({**TINY_SPEC, "name": "second"}))
+    ws = tmp_path / "ws"
+    proc = _cli(
+        "run", str(first), str(second), "-w", str(ws), "--no-progress", cwd=tmp_path, timeout=600
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.count("Ray: started a private local Ray") == 1
+    ran = re.findall(r"^ran (\d+) jobs", proc.stdout, re.M)
+    assert len(ran) == 2 and int(ran[0]) > 0
+    assert "(all reused)" in proc.stdout  # the second spec's jobs are the first's
+    assert (ws / "reports" / "first" / "report.md").is_file()
+    assert (ws / "reports" / "second" / "report.md").is_file()
 
 
 def test_cli_rejects_unreadable_and_non_mapping_specs(tmp_path: Path) -> None:
