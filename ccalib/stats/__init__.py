@@ -10,7 +10,8 @@ reference code averaged per-shift CI bounds, which is not a CI).
 Modules: :mod:`~ccalib.stats.ratios` (ratios, IQM, headline), :mod:`~ccalib.stats.bootstrap`
 (seed resamples), :mod:`~ccalib.stats.intervals` (percentile / BCa CIs),
 :mod:`~ccalib.stats.improvement_probability`, :mod:`~ccalib.stats.filters` (seed filter,
-below-r_min flags) and :mod:`~ccalib.stats.tables` (pandas ratio and summary tables).
+below-r_min flags) and :mod:`~ccalib.stats.tables` (pandas ratio and summary tables) and
+:mod:`~ccalib.stats.unpaired` (the headline between two independent groups of agents).
 
 Conventions (documented choices for the cases the thesis leaves open):
 
@@ -43,10 +44,12 @@ from ccalib.stats.improvement_probability import (
 from ccalib.stats.intervals import CIMethod, DegenerateIntervalWarning, bootstrap_ci
 from ccalib.stats.ratios import TRIM, headline, improvement_ratio, iqm
 from ccalib.stats.tables import RATIO_COLUMNS, ratio_table, summarise
+from ccalib.stats.unpaired import UnpairedHeadline, unpaired_headline
 
 __all__ = [
     "RATIO_COLUMNS",
     "TRIM",
+    "UnpairedHeadline",
     "CIMethod",
     "DegenerateIntervalWarning",
     "NanPolicy",
@@ -63,4 +66,5 @@ __all__ = [
     "seed_filter",
     "any_policy_filter",
     "summarise",
+    "unpaired_headline",
 ]

@@ -1,0 +1,36 @@
+# Beyond the thesis (#15), Acrobot: the methods of beyond-cartpole.yaml on the thesis
+# agents of thesis-acrobot-dqn (same content keys: its agents, uncalibrated evaluations and
+# thesis methods are reused, not recomputed).
+name: beyond-acrobot
+env: Acrobot-v1
+agents: {algos: [dqn], seeds: 25, preset: thesis, nominal_episodes: 100}   # threshold -100
+calibration:
+  transitions: 10000
+  methods:
+    # CC-DISC, the thesis settings (Table B.2), with each fallback rule
+    - {name: cc-disc, alpha: 0.01, bins: 6, quantiles: [0.1, 0.9], min_calib: 50, max_calib: 500}
+    - {name: cc-disc, label: cc-disc-global, options: {fallback: global},
+       alpha: 0.01, bins: 6, quantiles: [0.1, 0.9], min_calib: 50, max_calib: 500}
+    - {name: cc-disc, label: cc-disc-fb10, options: {fallback: 10.0},
+       alpha: 0.01, bins: 6, quantiles: [0.1, 0.9], min_calib: 50, max_calib: 500}
+    - {name: cc-disc, label: cc-disc-fb30, options: {fallback: 30.0},
+       alpha: 0.01, bins: 6, quantiles: [0.1, 0.9], min_calib: 50, max_calib: 500}
+    - {name: cc-disc, label: cc-disc-fb90, options: {fallback: 90.0},
+       alpha: 0.01, bins: 6, quantiles: [0.1, 0.9], min_calib: 50, max_calib: 500}
+    - {name: cc-disc, label: cc-disc-auto, options: {fallback: auto},
+       alpha: 0.01, bins: 6, quantiles: [0.1, 0.9], min_calib: 50, max_calib: 500}
+    # test-time adaptation and the tree discretiser (settings of the discretiser sweep)
+    - {name: cc-disc, label: cc-disc-tta, adaptive: true,
+       alpha: 0.01, bins: 6, quantiles: [0.1, 0.9], min_calib: 50, max_calib: 500}
+    - {name: cc-disc, label: cc-disc-tree, discretiser: tree, options: {max_depth: 6, min_samples_leaf: 50},
+       alpha: 0.01, bins: 6, quantiles: [0.1, 0.9], min_calib: 50, max_calib: 500}
+    - {name: cc-disc, label: cc-disc-tree-auto, discretiser: tree, options: {max_depth: 6, min_samples_leaf: 50, fallback: auto},
+       alpha: 0.01, bins: 6, quantiles: [0.1, 0.9], min_calib: 50, max_calib: 500}
+    # CC-NN, the thesis settings, in state space and in the Q-network's feature space
+    - {name: cc-nn, alpha: 0.1, k: 50, max_distance_quantile: 0.9}
+    - {name: cc-nn, label: cc-nn-auto, options: {fallback: auto}, alpha: 0.1, k: 50, max_distance_quantile: 0.9}
+    - {name: cc-nn, label: cc-nn-embedding, options: {features: embedding}, alpha: 0.1, k: 50, max_distance_quantile: 0.9}
+    - {name: cc-nn, label: cc-nn-embedding-auto, options: {features: embedding, fallback: auto},
+       alpha: 0.1, k: 50, max_distance_quantile: 0.9}
+evaluation: {episodes: 250, shift: {param: LINK_LENGTH_1, values: thesis}}   # r_min -200
+report: {reps: 50000, level: 0.95, seed: 0}

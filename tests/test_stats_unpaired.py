@@ -1,0 +1,68 @@
+"""The headline between two independent groups of agents (ccalib.stats.unpaired) against
+scipy's trimmed mean, a brute-force bootstrap loop and its coverage on identical groups."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.stats import trim_mean
+
+from ccalib.stats import unpaired_headline
+
+
+def _groups(rng: np.random.Generator, n_a: int = 9, n_b: int = 12, shifts: int = 4):
+    a = 100 + 10 * rng.standard_normal((n_a, shifts)) + np.arange(shifts)
+    b = 90 + 10 * rng.standard_normal((n_b, shifts))
+    return a, b
+
+
+def test_point_estimate_is_the_mean_of_per_shift_trimmed_mean_ratios() -> None:
+    a, b = _groups(np.random.default_rng(1))
+    r_min = -5.0
+    want = [
+        (trim_mean(a[:, j], 0.25) - r_min) / (trim_mean(b[:, j], 0.25) - r_min) for j in range(4)
+    ]
+    got = unpaired_headline(a, b, r_min, reps=100)
+    np.testing.assert_allclose(got.per_shift, want, rtol=1e-12)
+    assert got.headline == pytest.approx(np.mean(want), rel=1e-12)
+
+
+def test_interval_equals_a_brute_force_bootstrap_loop() -> None:
+    a, b = _groups(np.random.default_rng(2))
+    reps, r_min = 400, 0.0
+    got = unpaired_headline(a, b, r_min, reps=reps, level=0.9, seed=7)
+    rng = np.random.default_rng(7)  # the documented order: a's resamples, then b's
+    idx_a = rng.integers(0, len(a), size=(reps, len(a)))
+    idx_b = rng.integers(0, len(b), size=(reps, len(b)))
+    stats = []
+    for r in range(reps):
+        ra, rb = a[idx_a[r]], b[idx_b[r]]
+        stats.append(
+            np.mean([trim_mean(ra[:, j], 0.25) / trim_mean(rb[:, j], 0.25) for j in range(4)])
+        )
+    lo, hi = np.quantile(stats, [0.05, 0.95])
+    assert (got.ci_lo, got.ci_hi) == pytest.approx((lo, hi), rel=1e-12)
+    again = unpaired_headline(a, b, r_min, reps=reps, level=0.9, seed=7)
+    assert (again.headline, again.ci_lo, again.ci_hi) == (got.headline, got.ci_lo, got.ci_hi)
+
+
+def test_interval_covers_one_for_identically_distributed_groups() -> None:
+    rng = np.random.default_rng(3)
+    trials, covered = 200, 0
+    for _ in range(trials):
+        a = 100 + 10 * rng.standard_normal((20, 3))
+        b = 100 + 10 * rng.standard_normal((20, 3))
+        res = unpaired_headline(a, b, 0.0, reps=1000, seed=rng)
+        covered += res.ci_lo <= 1.0 <= res.ci_hi
+    # nominal 95 %; a percentile bootstrap of 20 seeds undercovers a little
+    assert covered / trials >= 0.9
+
+
+def test_rejects_mismatched_shifts_and_undefined_ratios() -> None:
+    a, b = _groups(np.random.default_rng(4))
+    with pytest.raises(ValueError, match="same shift values"):
+        unpaired_headline(a, b[:, :3], 0.0)
+    with pytest.raises(ValueError, match="not above r_min"):
+        unpaired_headline(a, b, 500.0)
+    with pytest.raises(ValueError, match="n_seeds"):
+        unpaired_headline(a[0], b, 0.0)
