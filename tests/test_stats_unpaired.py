@@ -66,3 +66,30 @@ def test_rejects_mismatched_shifts_and_undefined_ratios() -> None:
         unpaired_headline(a, b, 500.0)
     with pytest.raises(ValueError, match="n_seeds"):
         unpaired_headline(a[0], b, 0.0)
+
+
+def test_probability_of_improvement_against_a_double_loop_and_rliable() -> None:
+    from ccalib.stats import probability_of_improvement
+
+    rng = np.random.default_rng(5)
+    a = np.round(100 + 10 * rng.standard_normal((7, 3)))  # rounded: ties occur
+    b = np.round(95 + 10 * rng.standard_normal((11, 3)))
+    want = np.mean(
+        [np.mean([(x > y) + 0.5 * (x == y) for x in a[:, j] for y in b[:, j]]) for j in range(3)]
+    )
+    got = unpaired_headline(a, b, 0.0, reps=2000, seed=1)
+    assert got.p_improvement == pytest.approx(want, rel=1e-12)
+    assert got.p_lo <= got.p_improvement <= got.p_hi
+    # equal group sizes: the same point estimate as the project's (rliable-style) unpaired P
+    same = probability_of_improvement(a, b[:7], paired=False, reps=100)
+    assert unpaired_headline(a, b[:7], 0.0, reps=100).p_improvement == pytest.approx(same.overall)
+
+
+def test_probability_of_improvement_equals_rliable_for_unequal_groups() -> None:
+    from rliable import metrics
+
+    rng = np.random.default_rng(6)
+    a = np.round(100 + 10 * rng.standard_normal((8, 4)))
+    b = np.round(98 + 10 * rng.standard_normal((13, 4)))
+    want = metrics.probability_of_improvement(a, b)  # (runs, tasks) each; tasks = shifts
+    assert unpaired_headline(a, b, 0.0, reps=100).p_improvement == pytest.approx(want, rel=1e-12)

@@ -16,12 +16,17 @@ from ccalib.stats.ratios import iqm
 @dataclass(frozen=True)
 class UnpairedHeadline:
     """``headline`` = mean over shifts of the per-shift IQM ratio; ``ci_lo``/``ci_hi`` its
-    percentile bootstrap interval; ``per_shift`` (n_shifts,) the per-shift ratios."""
+    percentile bootstrap interval; ``per_shift`` (n_shifts,) the per-shift ratios;
+    ``p_improvement`` (with ``p_lo``/``p_hi``) the probability that a seed of a beats a seed
+    of b, averaged over shifts."""
 
     headline: float
     ci_lo: float
     ci_hi: float
     per_shift: np.ndarray
+    p_improvement: float
+    p_lo: float
+    p_hi: float
 
 
 def _group(x: object, name: str) -> np.ndarray:
@@ -49,6 +54,11 @@ def unpaired_headline(
     across shifts), then ``reps`` of b's from the same generator, ratio per resample pair,
     percentile interval at ``level``.
 
+    ``p_improvement``: rliable's unpaired probability of improvement (Agarwal et al. 2021),
+    per shift ``P_j = (1/(n_a n_b)) sum_{i,k} 1[a_ij > b_kj] + 0.5 1[a_ij = b_kj]`` (Mann-Whitney
+    U / (n_a n_b)), averaged over shifts; its CI from ``reps`` further multinomial resamples
+    of each group's seeds (counts ``w``: ``P*_j = w_a' G_j w_b / (n_a n_b)``).
+
     Args:
         mu_a: (n_a, n_shifts) mean returns of group a's seeds.
         mu_b: (n_b, n_shifts) mean returns of group b's seeds, same shift order.
@@ -71,5 +81,16 @@ def unpaired_headline(
 
     per_shift = ratio(iqm(a, axis=0), iqm(b, axis=0))
     boot = ratio(replicates(a, by_shift, reps, rng), replicates(b, by_shift, reps, rng))
-    lo, hi = np.quantile(boot.mean(axis=1), [(1 - level) / 2, (1 + level) / 2])
-    return UnpairedHeadline(float(per_shift.mean()), float(lo), float(hi), per_shift)
+    q = [(1 - level) / 2, (1 + level) / 2]
+    lo, hi = np.quantile(boot.mean(axis=1), q)
+    wins = (a[:, None, :] > b[None, :, :]) + 0.5 * (a[:, None, :] == b[None, :, :])  # (n_a, n_b, S)
+    p = float(wins.mean(axis=(0, 1)).mean())
+    w_a = rng.multinomial(len(a), np.full(len(a), 1 / len(a)), size=reps)  # (reps, n_a)
+    w_b = rng.multinomial(len(b), np.full(len(b), 1 / len(b)), size=reps)
+    p_boot = np.einsum("ri,iks,rk->r", w_a, wins, w_b, optimize=True) / (
+        len(a) * len(b) * a.shape[1]
+    )
+    p_lo, p_hi = np.quantile(p_boot, q)
+    return UnpairedHeadline(
+        float(per_shift.mean()), float(lo), float(hi), per_shift, p, float(p_lo), float(p_hi)
+    )

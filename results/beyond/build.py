@@ -1,0 +1,218 @@
+"""The "Beyond the thesis" table (#15): which post-hoc mechanism makes a DQN more robust.
+
+``python results/beyond/build.py`` reads the committed report folders beside this file
+(``beyond-<env>/`` and ``beyond-<env>-randomised/``, each as ``ccalib run`` wrote it) and
+writes ``beyond.csv``, ``report.md`` and ``beyond.png``/``.svg``. Nothing here reruns an
+experiment; every number comes from the folders' ``summary.csv``, ``ratios.csv``,
+``agents.csv`` and ``evaluations.csv``.
+
+Rows of ``beyond.csv``, one per (env, method):
+
+- ``comparison = paired``: a calibrated policy against the same agent uncalibrated: the
+  report's headline (mean over the shift grid of the per-shift IQM ratio, seed-bootstrap CI)
+  and its paired P(improvement).
+- ``comparison = unpaired``: domain-randomised agents (uncalibrated or calibrated) against
+  the plain agents uncalibrated; different agents, so ``ccalib.stats.unpaired_headline``
+  (its headline and rliable's unpaired P(improvement)) over the seeds each experiment kept.
+
+``nominal_cost`` = (uncalibrated - calibrated) / |uncalibrated| of the mean return over kept
+seeds at the env's nominal parameter value (its evaluation episodes there): the share of
+nominal return a method gives up (negative: it gains).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from types import SimpleNamespace
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import pandas as pd  # noqa: E402
+
+from ccalib.envs.specs import SHIFTS  # noqa: E402
+from ccalib.stats import probability_of_improvement, unpaired_headline  # noqa: E402
+
+HERE = Path(__file__).resolve().parent
+ENVS = {"cartpole": "CartPole-v1", "mountaincar": "MountainCar-v0", "acrobot": "Acrobot-v1",
+        "lunarlander": "LunarLander-v3"}  # fmt: skip
+REPS, LEVEL, SEED = 50_000, 0.95, 0  # the experiments' report settings
+NOMINAL_RULE = "cc-disc-auto"  # the pre-declared nominal-only choice (docs: fallback: auto)
+MAX_NOMINAL_COST = 0.01
+COLUMNS = ["env", "method", "comparison", "headline", "ci_lo", "ci_hi", "n_seeds",
+           "p_improvement", "p_lo", "p_hi", "nominal_calibrated", "nominal_uncalibrated",
+           "nominal_cost"]  # fmt: skip
+
+
+def _read(folder: Path, name: str) -> pd.DataFrame:
+    return pd.read_csv(folder / name)
+
+
+def _nominal(env: str, shift_values: np.ndarray) -> float:
+    """The grid value equal to the env's nominal parameter (every thesis grid holds it)."""
+    nominal = SHIFTS[env].nominal
+    hit = shift_values[np.isclose(shift_values, nominal)]
+    if not len(hit):
+        raise ValueError(f"{env}: the nominal value {nominal} is not in the shift grid")
+    return float(hit[0])
+
+
+def paired_rows(folder: Path, env: str) -> list[dict]:
+    """One row per calibrated method of one experiment, against its own uncalibrated agents."""
+    summary, ratios = _read(folder, "summary.csv"), _read(folder, "ratios.csv")
+    usable = ratios[~ratios["below_r_min"].astype(bool)]
+    nominal = _nominal(env, ratios["shift_value"].unique())
+    rows = []
+    for method, g in usable.groupby("method", sort=False):
+        head = summary[(summary["scope"] == "overall") & (summary["method"] == method)].iloc[0]
+        mu_c = g.pivot(index="seed", columns="shift_value", values="mu_calibrated").dropna()
+        mu_u = g.pivot(index="seed", columns="shift_value", values="mu_uncalibrated").loc[
+            mu_c.index
+        ]
+        poi = probability_of_improvement(mu_c.to_numpy(), mu_u.to_numpy(), reps=REPS,
+                                         level=LEVEL, seed=SEED)  # fmt: skip
+        at = g[np.isclose(g["shift_value"], nominal)]
+        rows.append(_row(env, method, "paired", head["iqm"], head["ci_lo"], head["ci_hi"],
+                         int(head["n_seeds"]), poi, at["mu_calibrated"].mean(),
+                         at["mu_uncalibrated"].mean()))  # fmt: skip
+    return rows
+
+
+def _kept_means(folder: Path) -> pd.DataFrame:
+    """(method, seed) x shift value mean returns of the experiment's kept seeds."""
+    agents, ev = _read(folder, "agents.csv"), _read(folder, "evaluations.csv")
+    kept = set(agents.loc[agents["kept"].astype(bool), "seed"])
+    ev = ev[ev["seed"].isin(kept)]
+    return ev.pivot_table(index=["method", "seed"], columns="shift_value", values="mean_return")
+
+
+def unpaired_rows(randomised: Path, plain: Path, env: str) -> list[dict]:
+    """Every policy of the randomised experiment against the plain agents, uncalibrated."""
+    r_min = float(_read(plain, "ratios.csv")["r_min"].iloc[0])
+    dr, base = _kept_means(randomised), _kept_means(plain).loc["uncalibrated"]
+    nominal = _nominal(env, base.columns.to_numpy())
+    rows = []
+    for method in dr.index.get_level_values("method").unique():
+        mu = dr.loc[method][base.columns]
+        res = unpaired_headline(mu.to_numpy(), base.to_numpy(), r_min, reps=REPS, level=LEVEL,
+                                seed=SEED)  # fmt: skip
+        poi = SimpleNamespace(overall=res.p_improvement, overall_lo=res.p_lo,
+                              overall_hi=res.p_hi)  # fmt: skip
+        label = "randomised" if method == "uncalibrated" else f"randomised + {method}"
+        rows.append(_row(env, label, "unpaired", res.headline, res.ci_lo, res.ci_hi, len(mu),
+                         poi, mu[nominal].mean(), base[nominal].mean()))  # fmt: skip
+    return rows
+
+
+def _row(env, method, comparison, head, lo, hi, n, poi, nom_c, nom_u) -> dict:  # noqa: ANN001
+    return dict(zip(COLUMNS, [env, method, comparison, float(head), float(lo), float(hi), n,
+                              float(poi.overall), float(poi.overall_lo), float(poi.overall_hi),
+                              float(nom_c), float(nom_u),
+                              float((nom_u - nom_c) / abs(nom_u))], strict=True))  # fmt: skip
+
+
+def table(root: Path = HERE) -> pd.DataFrame:
+    rows: list[dict] = []
+    for short, env in ENVS.items():
+        plain = root / f"beyond-{short}"
+        if not (plain / "summary.csv").is_file():
+            continue  # not run yet
+        rows += paired_rows(plain, env)
+        randomised = root / f"beyond-{short}-randomised"
+        if (randomised / "summary.csv").is_file():
+            rows += [{**r, "method": f"randomised: {r['method']} vs randomised"}
+                     for r in paired_rows(randomised, env)]  # fmt: skip
+            rows += unpaired_rows(randomised, plain, env)
+    return pd.DataFrame(rows, columns=COLUMNS)
+
+
+def pick(frame: pd.DataFrame, env: str) -> str:
+    """The evidence's answer for ``env``: the highest headline whose CI is above 1 at a nominal
+    cost under 1 %, else that none helps."""
+    ok = frame[(frame["env"] == env) & (frame["ci_lo"] > 1.0)
+               & (frame["nominal_cost"] < MAX_NOMINAL_COST)]  # fmt: skip
+    if ok.empty:
+        return "none: no method's CI is above 1 at a nominal cost under 1 %"
+    best = ok.sort_values("headline", ascending=False).iloc[0]
+    return f"{best['method']} ({best['headline']:.3f}, {best['ci_lo']:.3f} – {best['ci_hi']:.3f})"
+
+
+def markdown(frame: pd.DataFrame) -> str:
+    lines = ["| env | method | vs | headline (95 % CI) | seeds | P(improvement) | nominal return "
+             "(calibrated / uncalibrated) | nominal cost |", "|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    for r in frame.itertuples():
+        lines.append(
+            f"| {r.env.split('-')[0]} | {r.method} | {r.comparison} | {r.headline:.3f} "
+            f"({r.ci_lo:.3f} – {r.ci_hi:.3f}) | {r.n_seeds} | {r.p_improvement:.2f} "
+            f"({r.p_lo:.2f} – {r.p_hi:.2f}) | {r.nominal_calibrated:.1f} / "
+            f"{r.nominal_uncalibrated:.1f} | {100 * r.nominal_cost:+.2f} % |"
+        )
+    lines += [
+        "",
+        "| env | nominal-only rule (`cc-disc-auto`) | best by the evidence |",
+        "|---|---|---|",
+    ]
+    for env in frame["env"].unique():
+        rule = frame[(frame["env"] == env) & (frame["method"] == NOMINAL_RULE)]
+        cell = "not run"
+        if len(rule):
+            r = rule.iloc[0]
+            cell = (f"{r['headline']:.3f} ({r['ci_lo']:.3f} – {r['ci_hi']:.3f}), "
+                    f"nominal cost {100 * r['nominal_cost']:+.2f} %")  # fmt: skip
+        lines.append(f"| {env.split('-')[0]} | {cell} | {pick(frame, env)} |")
+    return "\n".join(lines) + "\n"
+
+
+def draw(frame: pd.DataFrame, stem: Path) -> None:
+    envs = list(frame["env"].unique())
+    fig, axes = plt.subplots(
+        1,
+        len(envs),
+        figsize=(4.2 * len(envs), 0.32 * frame.groupby("env").size().max() + 1.5),
+        squeeze=False,
+    )
+    for ax, env in zip(axes[0], envs, strict=True):
+        g = frame[frame["env"] == env].reset_index(drop=True)
+        y = -np.arange(len(g), dtype=float)
+        colour = np.where(g["comparison"] == "unpaired", "tab:green", "tab:blue")
+        ax.hlines(y, g["ci_lo"], g["ci_hi"], colors=colour, lw=1.5)
+        ax.scatter(g["headline"], y, c=colour, zorder=3, s=14)
+        ax.axvline(1.0, color="grey", lw=0.8, ls="--")
+        ax.set_yticks(y, g["method"], fontsize=7)
+        ax.set_title(env, fontsize=9)
+        ax.set_xlabel("headline ratio (95 % CI)", fontsize=8)
+    fig.suptitle("Beyond the thesis: robustness gain per method (blue: vs the same agent "
+                 "uncalibrated; green: vs plain DQN)", fontsize=9)  # fmt: skip
+    fig.tight_layout()
+    for suffix in (".png", ".svg"):
+        fig.savefig(stem.with_suffix(suffix), dpi=120)
+    plt.close(fig)
+
+
+INTRO = """# Beyond the thesis: which post-hoc mechanism makes a DQN more robust
+
+Written by `python results/beyond/build.py` from the report folders beside it (specs in
+`experiments/beyond/`). Headline: mean over the shift grid of the per-shift IQM ratio over
+seeds, 95 % seed-bootstrap CI. `paired`: the calibrated agent against itself uncalibrated;
+`unpaired`: domain-randomised agents against the plain agents, both uncalibrated unless named.
+Nominal cost: the share of the uncalibrated nominal mean return a method gives up (on the
+evaluation episodes at the nominal value). "Best by the evidence" looks at the shifted
+results and is therefore not a nominal-only choice; `cc-disc-auto` is.
+
+"""
+
+
+def main(root: Path = HERE) -> pd.DataFrame:
+    frame = table(root)
+    frame.to_csv(root / "beyond.csv", index=False)
+    (root / "report.md").write_text(INTRO + markdown(frame))
+    draw(frame, root / "beyond")
+    return frame
+
+
+if __name__ == "__main__":
+    import sys
+
+    print(markdown(main(Path(sys.argv[1]) if len(sys.argv) > 1 else HERE)))
