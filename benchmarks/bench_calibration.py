@@ -27,6 +27,7 @@ import torch
 from threadpoolctl import threadpool_limits
 
 from ccalib.calibration import CCNN, CCDisc, Transitions
+from ccalib.calibration.ccnn import EMBEDDING_INDEX
 from ccalib.calibration.knn import DEFAULT_INDEX, INDEXES
 
 ENVS = {  # env id -> (obs_dim, n_actions), checked against the env below
@@ -76,6 +77,9 @@ def make_q(obs_dim: int, n_actions: int, seed: int) -> Callable[[np.ndarray], np
         with torch.no_grad():
             return net(torch.as_tensor(obs, dtype=torch.float32)).numpy()
 
+    q_fn.hidden_layers = [  # type: ignore[attr-defined]  # for features="embedding"
+        (m.weight.detach().numpy(), m.bias.detach().numpy()) for m in list(net)[:-1:2]
+    ]
     return q_fn
 
 
@@ -174,6 +178,39 @@ def index_table(data, reps: int) -> list[str]:
     return rows
 
 
+def embedding_index_table(data, envs: tuple[str, ...], reps: int) -> list[str]:
+    """CC-NN with ``features="embedding"`` (width 256) per index, against brute force (the
+    naive baseline) in the same run: fit and batch-250 offsets as thread-CPU time."""
+    rows = [
+        "| env | index | fit s | fit vs brute | offsets ms, batch 250 | offsets vs brute | "
+        "agreement with brute |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for env_id in envs:
+        t, q_fn, _, _ = data[env_id]
+        rng = np.random.default_rng(3)
+        obs250 = t.obs[rng.integers(0, len(t), 250)] + 0.01
+        fitted, fit_s = {}, {}
+        for index in INDEXES:
+            nn = CCNN(alpha=0.1, k=50, max_distance_quantile=0.9, index=index,
+                      features="embedding").use_embedding(q_fn.hidden_layers)  # fmt: skip
+            t0 = time.thread_time()
+            fitted[index] = nn.fit(t, q_fn, 0.99)
+            fit_s[index] = time.thread_time() - t0
+        m = interleaved_medians(
+            {i: (lambda n=n, o=obs250: n.offsets(o)) for i, n in fitted.items()}, reps
+        )
+        ref = fitted["brute"].offsets(obs250)
+        for index, nn in fitted.items():
+            agree = float(np.isclose(nn.offsets(obs250), ref, rtol=1e-9, atol=1e-9).mean())
+            rows.append(
+                f"| {env_id} | {index} | {fit_s[index]:.2f} | "
+                f"{fit_s[index] / fit_s['brute']:.2f}× | {m[index] * 1e3:.1f} | "
+                f"{m[index] / m['brute']:.2f}× | {100 * agree:.1f} % |"
+            )
+    return rows
+
+
 def memory_table(data) -> list[str]:
     rows = [
         "| env | bins | visited cells | calibrated | CC-DISC bytes | dense cells | dense float64 bytes |",
@@ -237,6 +274,18 @@ def run(quick: bool) -> None:
     lines += selection_table(data_default, (1, 250, 1000) if not quick else (1, 250), reps)
     lines += ["", "## CC-NN index comparison (k = 50, all four actions)", ""]
     lines += index_table(data, max(5, reps // 3))
+    lines += [
+        "",
+        "## CC-NN index comparison in the Q-network's feature space (`features: embedding`)",
+        "",
+        "The activations of the last hidden layer (width 256) as features; k = 50, all "
+        f"actions. `auto` picks `{EMBEDDING_INDEX}` for embeddings. Ratios: the index's "
+        "thread-CPU time over brute force's in the same run (below 1: faster).",
+        "",
+    ]
+    lines += embedding_index_table(
+        data, ("CartPole-v1",) if quick else tuple(data), max(3, reps // 5)
+    )
     lines += ["", "## CC-DISC memory (grows with visited cells, not bins^dims)", ""]
     lines += memory_table(data)
     text = "\n".join(lines) + "\n"
