@@ -129,14 +129,23 @@ def table(root: Path = HERE) -> pd.DataFrame:
 
 
 def pick(frame: pd.DataFrame, env: str) -> str:
-    """The evidence's answer for ``env``: the highest headline whose CI is above 1 at a nominal
-    cost under 1 %, else that none helps."""
-    ok = frame[(frame["env"] == env) & (frame["ci_lo"] > 1.0)
-               & (frame["nominal_cost"] < MAX_NOMINAL_COST)]  # fmt: skip
+    """The evidence's answer for ``env`` among the post-hoc methods on the plain agents: the
+    highest headline whose CI is above 1 at a nominal cost under 1 %, else that none helps."""
+    ok = frame[(frame["env"] == env) & (frame["comparison"] == "paired")
+               & ~frame["method"].str.startswith("randomised")
+               & (frame["ci_lo"] > 1.0) & (frame["nominal_cost"] < MAX_NOMINAL_COST)]  # fmt: skip
     if ok.empty:
         return "none: no method's CI is above 1 at a nominal cost under 1 %"
     best = ok.sort_values("headline", ascending=False).iloc[0]
     return f"{best['method']} ({best['headline']:.3f}, {best['ci_lo']:.3f} – {best['ci_hi']:.3f})"
+
+
+def _cell(rows: pd.DataFrame) -> str:
+    if rows.empty:
+        return "not run"
+    r = rows.iloc[0]
+    return (f"{r['headline']:.3f} ({r['ci_lo']:.3f} – {r['ci_hi']:.3f}), "
+            f"nominal cost {100 * r['nominal_cost']:+.2f} %")  # fmt: skip
 
 
 def markdown(frame: pd.DataFrame) -> str:
@@ -149,19 +158,14 @@ def markdown(frame: pd.DataFrame) -> str:
             f"({r.p_lo:.2f} – {r.p_hi:.2f}) | {r.nominal_calibrated:.1f} / "
             f"{r.nominal_uncalibrated:.1f} | {100 * r.nominal_cost:+.2f} % |"
         )
-    lines += [
-        "",
-        "| env | nominal-only rule (`cc-disc-auto`) | best by the evidence |",
-        "|---|---|---|",
-    ]
+    lines += ["", "| env | nominal-only rule (`cc-disc-auto`) | best post-hoc method by the evidence "
+              "| domain randomisation, told the shift range (vs plain DQN) |",
+              "|---|---|---|---|"]  # fmt: skip
     for env in frame["env"].unique():
-        rule = frame[(frame["env"] == env) & (frame["method"] == NOMINAL_RULE)]
-        cell = "not run"
-        if len(rule):
-            r = rule.iloc[0]
-            cell = (f"{r['headline']:.3f} ({r['ci_lo']:.3f} – {r['ci_hi']:.3f}), "
-                    f"nominal cost {100 * r['nominal_cost']:+.2f} %")  # fmt: skip
-        lines.append(f"| {env.split('-')[0]} | {cell} | {pick(frame, env)} |")
+        here = frame[frame["env"] == env]
+        rule = _cell(here[here["method"] == NOMINAL_RULE])
+        randomised = _cell(here[here["method"] == "randomised"])
+        lines.append(f"| {env.split('-')[0]} | {rule} | {pick(frame, env)} | {randomised} |")
     return "\n".join(lines) + "\n"
 
 
