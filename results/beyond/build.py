@@ -23,7 +23,6 @@ nominal return a method gives up (negative: it gains).
 from __future__ import annotations
 
 from pathlib import Path
-from types import SimpleNamespace
 
 import matplotlib
 
@@ -33,7 +32,8 @@ import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
 from ccalib.envs.specs import SHIFTS  # noqa: E402
-from ccalib.stats import probability_of_improvement, unpaired_headline  # noqa: E402
+from ccalib.stats import unpaired_headline  # noqa: E402
+from service.report.data import improvement_frame  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
 ENVS = {"cartpole": "CartPole-v1", "mountaincar": "MountainCar-v0", "acrobot": "Acrobot-v1",
@@ -60,23 +60,20 @@ def _nominal(env: str, shift_values: np.ndarray) -> float:
 
 
 def paired_rows(folder: Path, env: str) -> list[dict]:
-    """One row per calibrated method of one experiment, against its own uncalibrated agents."""
+    """One row per calibrated method of one experiment, against its own uncalibrated agents:
+    the report's headline and its P(improvement) (computed as the report computes it)."""
     summary, ratios = _read(folder, "summary.csv"), _read(folder, "ratios.csv")
+    improvement = improvement_frame(ratios, REPS, LEVEL, SEED).set_index("method")
     usable = ratios[~ratios["below_r_min"].astype(bool)]
     nominal = _nominal(env, ratios["shift_value"].unique())
     rows = []
     for method, g in usable.groupby("method", sort=False):
         head = summary[(summary["scope"] == "overall") & (summary["method"] == method)].iloc[0]
-        mu_c = g.pivot(index="seed", columns="shift_value", values="mu_calibrated").dropna()
-        mu_u = g.pivot(index="seed", columns="shift_value", values="mu_uncalibrated").loc[
-            mu_c.index
-        ]
-        poi = probability_of_improvement(mu_c.to_numpy(), mu_u.to_numpy(), reps=REPS,
-                                         level=LEVEL, seed=SEED)  # fmt: skip
+        poi = improvement.loc[method]
         at = g[np.isclose(g["shift_value"], nominal)]
         rows.append(_row(env, method, "paired", head["iqm"], head["ci_lo"], head["ci_hi"],
-                         int(head["n_seeds"]), poi, at["mu_calibrated"].mean(),
-                         at["mu_uncalibrated"].mean()))  # fmt: skip
+                         int(head["n_seeds"]), (poi["p"], poi["p_lo"], poi["p_hi"]),
+                         at["mu_calibrated"].mean(), at["mu_uncalibrated"].mean()))  # fmt: skip
     return rows
 
 
@@ -98,17 +95,16 @@ def unpaired_rows(randomised: Path, plain: Path, env: str) -> list[dict]:
         mu = dr.loc[method][base.columns]
         res = unpaired_headline(mu.to_numpy(), base.to_numpy(), r_min, reps=REPS, level=LEVEL,
                                 seed=SEED)  # fmt: skip
-        poi = SimpleNamespace(overall=res.p_improvement, overall_lo=res.p_lo,
-                              overall_hi=res.p_hi)  # fmt: skip
         label = "randomised" if method == "uncalibrated" else f"randomised + {method}"
         rows.append(_row(env, label, "unpaired", res.headline, res.ci_lo, res.ci_hi, len(mu),
-                         poi, mu[nominal].mean(), base[nominal].mean()))  # fmt: skip
+                         (res.p_improvement, res.p_lo, res.p_hi), mu[nominal].mean(),
+                         base[nominal].mean()))  # fmt: skip
     return rows
 
 
 def _row(env, method, comparison, head, lo, hi, n, poi, nom_c, nom_u) -> dict:  # noqa: ANN001
     return dict(zip(COLUMNS, [env, method, comparison, float(head), float(lo), float(hi), n,
-                              float(poi.overall), float(poi.overall_lo), float(poi.overall_hi),
+                              *map(float, poi),
                               float(nom_c), float(nom_u),
                               float((nom_u - nom_c) / abs(nom_u))], strict=True))  # fmt: skip
 
