@@ -1,7 +1,8 @@
 """The "Beyond the thesis" table (#15): which post-hoc mechanism makes a DQN more robust.
 
 ``python results/beyond/build.py`` reads the committed report folders beside this file
-(``beyond-<env>/`` and ``beyond-<env>-randomised/``, each as ``ccalib run`` wrote it) and
+(``beyond-<env>/``, ``beyond-<env>-embedding/`` and ``beyond-<env>-randomised/``, each as
+``ccalib run`` wrote it) and
 writes ``beyond.csv``, ``report.md`` and ``beyond.png``/``.svg``. Nothing here reruns an
 experiment; every number comes from the folders' ``summary.csv``, ``ratios.csv``,
 ``agents.csv`` and ``evaluations.csv``.
@@ -116,6 +117,10 @@ def table(root: Path = HERE) -> pd.DataFrame:
         if not (plain / "summary.csv").is_file():
             continue  # not run yet
         rows += paired_rows(plain, env)
+        embedding = root / f"beyond-{short}-embedding"  # fewer episodes: its own rows
+        if (embedding / "summary.csv").is_file():
+            rows += [{**r, "method": f"{r['method']} (50 episodes)"}
+                     for r in paired_rows(embedding, env)]  # fmt: skip
         randomised = root / f"beyond-{short}-randomised"
         if (randomised / "summary.csv").is_file():
             rows += [{**r, "method": f"randomised: {r['method']} vs randomised"}
