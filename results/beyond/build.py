@@ -175,7 +175,7 @@ def draw(frame: pd.DataFrame, stem: Path) -> None:
     fig, axes = plt.subplots(
         1,
         len(envs),
-        figsize=(4.2 * len(envs), 0.32 * frame.groupby("env").size().max() + 1.5),
+        figsize=(max(7.0, 4.2 * len(envs)), 0.32 * frame.groupby("env").size().max() + 1.5),
         squeeze=False,
     )
     for ax, env in zip(axes[0], envs, strict=True):
@@ -185,11 +185,12 @@ def draw(frame: pd.DataFrame, stem: Path) -> None:
         ax.hlines(y, g["ci_lo"], g["ci_hi"], colors=colour, lw=1.5)
         ax.scatter(g["headline"], y, c=colour, zorder=3, s=14)
         ax.axvline(1.0, color="grey", lw=0.8, ls="--")
+        ax.set_xscale("log")  # randomisation's ~7x beside calibration's 1-2x
         ax.set_yticks(y, g["method"], fontsize=7)
         ax.set_title(env, fontsize=9)
         ax.set_xlabel("headline ratio (95 % CI)", fontsize=8)
-    fig.suptitle("Beyond the thesis: robustness gain per method (blue: vs the same agent "
-                 "uncalibrated; green: vs plain DQN)", fontsize=9)  # fmt: skip
+    fig.suptitle("Beyond the thesis: headline ratio per method\nblue: against the same agent "
+                 "uncalibrated; green: against plain DQN (unpaired)", fontsize=9)  # fmt: skip
     fig.tight_layout()
     for suffix in (".png", ".svg"):
         fig.savefig(stem.with_suffix(suffix), dpi=120)
