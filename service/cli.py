@@ -99,6 +99,13 @@ def run(
 
     Several specs share one driver and one Ray, which saves the start-up (~30 s) per spec."""
     specs = [spec_or_exit(path) for path in spec_paths]  # all validated before anything is written
+    names = [spec.name for spec in specs]
+    twice = next((n for n in names if names.count(n) > 1), None)
+    if twice is not None:  # one name is one experiment: the second would replace the first's jobs
+        paths = ", ".join(str(p) for p, n in zip(spec_paths, names, strict=True) if n == twice)
+        raise fail(
+            f"two specs are named {twice!r} ({paths}); each experiment needs its own name", 2
+        )
     with exit_if_database_away(specs[0].name), open_workspace(workspace, db, mlflow) as ws:
         code = _execute(specs, ws, ray_address, num_cpus, progress)
     raise typer.Exit(code)

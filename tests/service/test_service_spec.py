@@ -164,6 +164,9 @@ def test_cli_run_checks_every_spec_before_running_any(tmp_path: Path) -> None:
     assert proc.returncode == 2, proc.stderr
     assert "  calibration.methods.0.alpha: " in proc.stderr
     assert not (tmp_path / "ws").exists()  # the good spec first did not run either
+    proc = _cli("run", str(good), str(good), "--workspace", str(tmp_path / "ws"), cwd=tmp_path)
+    assert proc.returncode == 2 and "two specs are named 'tiny'" in proc.stderr
+    assert not (tmp_path / "ws").exists()
 
 
 def test_cli_run_runs_several_specs_in_one_driver(tmp_path: Path) -> None:
