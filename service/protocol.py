@@ -116,20 +116,23 @@ REFERENCE_CHOICES: tuple[Choice, ...] = (
 """Every thesis-code choice a spec can make, in the order the ledger restores them."""
 
 
-def _get(data: Mapping[str, Any], dotted: str) -> Any:
+_ABSENT = object()
+
+
+def _lookup(data: Mapping[str, Any], dotted: str) -> Any:
+    """``data[dotted]`` along the dotted path, or :data:`_ABSENT` where the path stops."""
     node: Any = data
     for part in dotted.split("."):
         if not isinstance(node, Mapping) or part not in node:
-            return None
+            return _ABSENT
         node = node[part]
     return node
 
 
-def _has(data: Mapping[str, Any], dotted: str) -> bool:
-    head, _, rest = dotted.partition(".")
-    if not isinstance(data, Mapping) or head not in data:
-        return False
-    return not rest or _has(data[head], rest)
+def _get(data: Mapping[str, Any], dotted: str) -> Any:
+    """``data[dotted]``, or None where the path stops."""
+    value = _lookup(data, dotted)
+    return None if value is _ABSENT else value
 
 
 def _set_default(data: dict[str, Any], dotted: str, value: Any) -> None:
@@ -199,7 +202,8 @@ def reference_of(base: Mapping[str, Any]) -> dict[str, Any]:
 def _written(data: Mapping[str, Any], choice: Choice) -> list[Any]:
     """The values ``data`` writes for ``choice`` (one per method of its name)."""
     if not choice.is_method:
-        return [_get(data, choice.path)] if _has(data, choice.path) else []
+        value = _lookup(data, choice.path)
+        return [] if value is _ABSENT else [value]
     out = []
     for m in _get(data, "calibration.methods") or []:
         if isinstance(m, Mapping) and m.get("name") == choice.method:
