@@ -28,17 +28,20 @@ class ProbabilityOfImprovement:
     overall_hi: float
 
 
+def wins(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """``1[x > y] + 0.5 * 1[x == y]`` elementwise (broadcast): x beats y, ties count half."""
+    return (x > y) + 0.5 * (x == y)
+
+
 def _poi_paired(samples: np.ndarray) -> np.ndarray:
-    """(reps, n, S, 2) -> (reps, S): mean over seeds of 1[x > y] + 0.5 * 1[x == y]."""
-    x, y = samples[..., 0], samples[..., 1]
-    return np.mean((x > y) + 0.5 * (x == y), axis=1)
+    """(reps, n, S, 2) -> (reps, S): mean over seeds of :func:`wins` (x_i, y_i)."""
+    return np.mean(wins(samples[..., 0], samples[..., 1]), axis=1)
 
 
 def _poi_all_pairs(samples: np.ndarray) -> np.ndarray:
-    """(reps, n, S, 2) -> (reps, S): mean over all seed pairs (i, k) of
-    1[x_i > y_k] + 0.5 * 1[x_i == y_k] (rliable's Mann-Whitney definition)."""
-    x, y = samples[:, :, None, :, 0], samples[:, None, :, :, 1]
-    return np.mean((x > y) + 0.5 * (x == y), axis=(1, 2))
+    """(reps, n, S, 2) -> (reps, S): mean over all seed pairs (i, k) of :func:`wins`
+    (x_i, y_k) (rliable's Mann-Whitney definition)."""
+    return np.mean(wins(samples[:, :, None, :, 0], samples[:, None, :, :, 1]), axis=(1, 2))
 
 
 def probability_of_improvement(

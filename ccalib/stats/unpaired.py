@@ -10,6 +10,7 @@ import numpy as np
 
 from ccalib.stats._checks import as_float_array, check_finite
 from ccalib.stats.bootstrap import as_generator, check_reps, replicates
+from ccalib.stats.improvement_probability import wins
 from ccalib.stats.ratios import iqm
 
 
@@ -83,11 +84,11 @@ def unpaired_headline(
     boot = ratio(replicates(a, by_shift, reps, rng), replicates(b, by_shift, reps, rng))
     q = [(1 - level) / 2, (1 + level) / 2]
     lo, hi = np.quantile(boot.mean(axis=1), q)
-    wins = (a[:, None, :] > b[None, :, :]) + 0.5 * (a[:, None, :] == b[None, :, :])  # (n_a, n_b, S)
-    p = float(wins.mean(axis=(0, 1)).mean())
+    beats = wins(a[:, None, :], b[None, :, :])  # (n_a, n_b, S)
+    p = float(beats.mean(axis=(0, 1)).mean())
     w_a = rng.multinomial(len(a), np.full(len(a), 1 / len(a)), size=reps)  # (reps, n_a)
     w_b = rng.multinomial(len(b), np.full(len(b), 1 / len(b)), size=reps)
-    p_boot = np.einsum("ri,iks,rk->r", w_a, wins, w_b, optimize=True) / (
+    p_boot = np.einsum("ri,iks,rk->r", w_a, beats, w_b, optimize=True) / (
         len(a) * len(b) * a.shape[1]
     )
     p_lo, p_hi = np.quantile(p_boot, q)
