@@ -86,7 +86,7 @@ def _write_report(ws, rep, reports_dir: Path) -> Path:  # noqa: ANN001
 @app.command()
 def run(
     spec_paths: Annotated[
-        list[Path], typer.Argument(metavar="SPEC.yaml...", help="Experiment spec(s)")
+        list[Path], typer.Argument(metavar="SPEC.yaml", help="Experiment spec(s)")
     ],
     workspace: Workspace_ = None,
     db: Db = None,
@@ -97,7 +97,7 @@ def run(
 ) -> None:
     """Run experiments one after another (finished jobs are reused), printing each report.
 
-    Several specs share one driver and one Ray, which saves the start-up (~30 s) per spec."""
+    Several specs share one driver and one Ray, so the imports and Ray start once."""
     specs = [spec_or_exit(path) for path in spec_paths]  # all validated before anything is written
     names = [spec.name for spec in specs]
     twice = next((n for n in names if names.count(n) > 1), None)
