@@ -9,7 +9,6 @@ from typing import Any
 import numpy as np
 
 from service.report.data import ExperimentReport
-from service.spec import ExperimentSpec
 
 
 def figures(rep: ExperimentReport, folder: Path) -> list[str]:
@@ -25,7 +24,7 @@ def figures(rep: ExperimentReport, folder: Path) -> list[str]:
         plt.close(plot(data, path=[folder / f"{stem}.png", folder / f"{stem}.svg"], **kwargs))
         names.append(f"{stem}.png")
 
-    env, param, nominal = rep.spec.env, rep.spec.shift_param(), nominal_value(rep.spec)
+    env, param, nominal = rep.spec.env, rep.spec.shift_param(), rep.spec.nominal_value()
     curves = [
         (f"robustness-{algo}", g, f"{env} {algo}: mean return vs {param}")
         for algo, g in rep.evaluations.groupby("algo")
@@ -56,11 +55,3 @@ def figures(rep: ExperimentReport, folder: Path) -> list[str]:
             title=f"{env} {algo} {method}: per-cell coverage (median n = {n_calib})",
         )
     return names
-
-
-def nominal_value(spec: ExperimentSpec) -> float | None:
-    """The nominal value of the spec's shift parameter (a reference line), if it has one."""
-    from ccalib.envs import PARAMETERS
-
-    p = PARAMETERS.get(spec.env, {}).get(spec.shift_param())
-    return None if p is None else float(p.nominal)
