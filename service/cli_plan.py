@@ -84,7 +84,7 @@ def plan_table(estimates: list[JobEstimate]) -> Table:
 
 def plan(
     spec_paths: Annotated[
-        list[Path], typer.Argument(metavar="SPEC.yaml...", help="Experiment spec(s)")
+        list[Path], typer.Argument(metavar="SPEC.yaml", help="Experiment spec(s)")
     ],
     cpus: Annotated[
         int | None, typer.Option("--cpus", min=1, help="CPUs [default: this machine's]")

@@ -1,7 +1,8 @@
 # Beyond the thesis (#15), LunarLander: domain randomisation as a baseline (thesis §6.2). Each
 # agent trains with gravity drawn per episode from the evaluation grid's range [-12, -0.5],
 # i.e. it is told the shift range the other methods never see; calibrated and not. Compare
-# its uncalibrated row with beyond-lunarlander's (same seeds, same evaluation episodes).
+# its uncalibrated row with beyond-lunarlander's (same seeds, same evaluation episodes: 100 per
+# gravity value, as there).
 name: beyond-lunarlander-randomised
 env: LunarLander-v3
 agents: {algos: [dqn], seeds: 25, preset: thesis, overrides: {total_timesteps: 120000},
@@ -14,5 +15,5 @@ calibration:
        alpha: 0.1, k: 50, max_distance_quantile: 0.9}
     - {name: cc-disc, discretiser: tile, options: {n_tilings: 4},
        alpha: 0.01, bins: 4, quantiles: [0.1, 0.9], min_calib: 50, max_calib: 500}
-evaluation: {episodes: 250, shift: {param: gravity, values: thesis}}   # r_min 0
+evaluation: {episodes: 100, shift: {param: gravity, values: thesis}}   # r_min 0
 report: {reps: 50000, level: 0.95, seed: 0}

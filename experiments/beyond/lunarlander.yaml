@@ -1,6 +1,9 @@
-# Beyond the thesis (#15), LunarLander: the methods of beyond-cartpole.yaml on the thesis
-# agents of thesis-lunarlander-dqn (same content keys: its agents, uncalibrated evaluations and
-# thesis methods are reused, not recomputed).
+# Beyond the thesis (#15), LunarLander: the methods of beyond-cartpole.yaml on the 120k-step
+# thesis agents (same content keys: the agents and thesis calibrators of thesis-lunarlander-dqn,
+# the uncalibrated evaluations of the Fig. 5.6 specs and their ledger chains, are reused).
+# 100 episodes per gravity value, as in Fig. 5.6, not 250: LunarLander runs Box2D one episode at
+# a time, 4-12 CPU-min per policy and seed at 100 episodes on this machine, so 250 would make
+# this spec ~68 CPU-hours.
 name: beyond-lunarlander
 env: LunarLander-v3
 agents: {algos: [dqn], seeds: 25, preset: thesis, overrides: {total_timesteps: 120000},
@@ -33,5 +36,5 @@ calibration:
     # CC-NN, the thesis settings (in the Q-network's feature space: beyond-cartpole-embedding)
     - {name: cc-nn, alpha: 0.1, k: 50, max_distance_quantile: 0.9}
     - {name: cc-nn, label: cc-nn-auto, options: {fallback: auto}, alpha: 0.1, k: 50, max_distance_quantile: 0.9}
-evaluation: {episodes: 250, shift: {param: gravity, values: thesis}}   # r_min 0
+evaluation: {episodes: 100, shift: {param: gravity, values: thesis}}   # r_min 0
 report: {reps: 50000, level: 0.95, seed: 0}
