@@ -1,16 +1,20 @@
 """ccalib: conformal calibration experiments on Ray, results in SQL and MLflow.
 
-Exit codes: 0 success, 2 invalid input (nothing written), 1 a runtime failure.
+Exit codes: 0 success, 2 invalid input (nothing written), 1 a runtime failure, 130 / 143
+stopped by Ctrl-C / SIGTERM (the jobs in flight go back to the queue).
 """
 
 from __future__ import annotations
 
+import contextlib
 import os
 import shlex
 import signal
 import subprocess
 import sys
+import threading
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Annotated
 
@@ -40,17 +44,13 @@ app.add_typer(db_app, name="db")
 
 def _execute(specs, ws, ray_address: str | None, num_cpus: int | None, progress: bool) -> int:  # noqa: ANN001
     """Run ``specs`` one after another in one driver and one Ray, printing each report; the
-    exit code is 1 when any experiment has a failed job."""
-    from service.progress import ProgressDisplay
-    from service.queries import job_failures
-    from service.report import build_report
-    from service.scheduler import Driver, init_ray, ray_target
+    exit code is 1 when any experiment has a failed job, 128 + N when signal N stopped it."""
+    from service.scheduler import init_ray, ray_target
 
     try:  # a cluster address that cannot be joined is refused before anything is written
         ray_target(ray_address)
     except ValueError as exc:
         raise fail(str(exc), 2) from None
-    code = 0
     with routed_output(ws.logs, (out, err)) as log:  # third-party output: to the log file only
         store = ws.store()
         # every path is absolute from here on; a Ray job's working dir (the cwd) can be cleaned
@@ -58,19 +58,61 @@ def _execute(specs, ws, ray_address: str | None, num_cpus: int | None, progress:
         os.chdir(ws.root)
         tracker = ws.tracker()
         out.print(init_ray(ray_address, num_cpus=num_cpus), markup=False, highlight=False)
-        for spec in specs:
-            with exit_if_database_away(spec.name):
-                with ProgressDisplay(out, enabled=progress) as display:
-                    driver = Driver(store, ws.artefacts(), tracker, on_progress=display.update)
-                    summary = driver.run(spec)
-                rep = build_report(store, spec.name, ws.artefacts())
-                folder = _write_report(ws, rep, ws.reports)
-            print_report(rep)
-            for kind, key, error in job_failures(store, summary.experiment_id):
-                err.print(f"{kind} job {key[:12]}: {error}", markup=False)
-            for line in closing_lines(summary, ws, folder / "report.md", log):
-                out.print(line, markup=False, highlight=False)
-            code = max(code, 0 if summary.ok else 1)
+        with _sigterm_stops() as stopped_by:
+            try:
+                return _run_each(specs, ws, store, tracker, log, progress)
+            except KeyboardInterrupt:
+                err.print(
+                    f"stopped by {stopped_by[0].name}: the jobs in flight went back to the "
+                    "queue and every finished job is kept; the same `ccalib run` (or "
+                    "`ccalib resume NAME`) continues",
+                    markup=False,
+                )
+                return 128 + stopped_by[0].value
+
+
+@contextlib.contextmanager
+def _sigterm_stops() -> Iterator[list[signal.Signals]]:
+    """While running, SIGTERM (``kill``; ``ray job stop`` sends it, then SIGKILL after 3 s)
+    stops the driver as Ctrl-C does, so it hands its in-flight jobs back. Yields a one-item
+    list: the signal that stopped the run (SIGINT unless SIGTERM arrived)."""
+    stopped_by = [signal.SIGINT]
+    if threading.current_thread() is not threading.main_thread():  # signals reach main only
+        yield stopped_by
+        return
+
+    def stop(signum: int, _frame: object) -> None:
+        stopped_by[0] = signal.Signals(signum)
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, stop)
+    try:
+        yield stopped_by
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def _run_each(specs, ws, store, tracker, log: Path, progress: bool) -> int:  # noqa: ANN001
+    """Each spec's run and report, in order; 1 when any experiment has a failed job."""
+    from service.progress import ProgressDisplay
+    from service.queries import job_failures
+    from service.report import build_report
+    from service.scheduler import Driver
+
+    code = 0
+    for spec in specs:
+        with exit_if_database_away(spec.name):
+            with ProgressDisplay(out, enabled=progress) as display:
+                driver = Driver(store, ws.artefacts(), tracker, on_progress=display.update)
+                summary = driver.run(spec)
+            rep = build_report(store, spec.name, ws.artefacts())
+            folder = _write_report(ws, rep, ws.reports)
+        print_report(rep)
+        for kind, key, error in job_failures(store, summary.experiment_id):
+            err.print(f"{kind} job {key[:12]}: {error}", markup=False)
+        for line in closing_lines(summary, ws, folder / "report.md", log):
+            out.print(line, markup=False, highlight=False)
+        code = max(code, 0 if summary.ok else 1)
     return code
 
 

@@ -331,6 +331,20 @@ class Store:
                 released += res.rowcount
         return released
 
+    def hand_back(self, keys: Sequence[str], owner: str) -> int:
+        """Return ``owner``'s running ``keys`` to ``pending`` at once (a driver that is stopped
+        hands back what it had in flight, so no other driver waits for the lease to lapse).
+        Returns how many went back."""
+        if not keys:
+            return 0
+        with self.session() as s:
+            res = s.execute(
+                update(Job)
+                .where(Job.key.in_(keys), Job.lease_owner == owner, Job.status == RUNNING)
+                .values(status=PENDING, lease_owner=None, lease_expires_at=None)
+            )
+            return int(res.rowcount)
+
     def claim(self, key: str, owner: str, lease_s: float) -> bool:
         """Atomically move a pending job to running under ``owner``'s lease."""
         now = utcnow()

@@ -1,5 +1,6 @@
 """Faults, each on real Ray and a real SQLite store: a corrupt artefact, a worker killed
-mid-job, the driver killed with SIGKILL mid-run and resumed, queries during a run."""
+mid-job, the driver killed with SIGKILL mid-run and resumed, the driver stopped with SIGTERM
+(as `ray job stop` does), queries during a run."""
 
 from __future__ import annotations
 
@@ -171,6 +172,54 @@ def test_driver_killed_with_sigkill_resumes_to_the_same_ratios(
     runs = client.search_runs([client.get_experiment_by_name("tiny").experiment_id])
     keys = [r.data.tags["ccalib.job_key"] for r in runs if "ccalib.job_key" in r.data.tags]
     assert sorted(keys) == sorted(before)
+
+
+def test_driver_stopped_with_sigterm_hands_back_its_jobs_and_resumes(
+    tiny_run: dict[str, Any], tmp_path: Path, closing: Closing
+) -> None:
+    spec_path = tmp_path / "tiny.yaml"
+    spec_path.write_text(yaml.safe_dump(TINY_SPEC))
+    ws = closing(Workspace.resolve(tmp_path / "ws"))
+    driver = subprocess.Popen(
+        [sys.executable, "-m", "service.cli", "run", str(spec_path), "-w", str(ws.root),
+         "--num-cpus", "2", "--no-progress"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+    )  # fmt: skip
+    try:
+        deadline = time.monotonic() + 240
+        seen: dict[str, int] = {}
+        while time.monotonic() < deadline and driver.poll() is None:
+            if (ws.root / "results.db").exists():
+                try:
+                    seen = run_query(ws.db_url, "SELECT status FROM jobs")["status"]
+                    seen = seen.value_counts().to_dict()
+                except Exception:  # noqa: BLE001 — the schema may not exist yet
+                    seen = {}
+            if seen.get("done", 0) >= 3 and seen.get("running", 0) >= 1:
+                break
+            time.sleep(0.2)
+        assert driver.poll() is None, "the driver finished before it could be stopped"
+        os.kill(driver.pid, signal.SIGTERM)
+        # `ray job stop` allows 3 s before SIGKILL; the hand-back happens well inside that
+        _, stderr = driver.communicate(timeout=60)
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(driver.pid, signal.SIGKILL)
+    assert driver.returncode == 128 + signal.SIGTERM, stderr
+    assert "stopped by SIGTERM" in stderr and "went back to the queue" in stderr
+    store = ws.store()
+    before = {j.key: j.status for j in store.jobs()}
+    # nothing is left running under the stopped driver's lease: all pending or done
+    assert set(before.values()) <= {"pending", "done"}, before
+    done_before = {k for k, st in before.items() if st == "done"}
+    assert 3 <= len(done_before) < 12, before
+    status = run_query(ws.db_url, "SELECT status FROM experiments WHERE name = 'tiny'")
+    assert status["status"].tolist() == ["incomplete"]
+
+    resumed = Driver(store, ws.artefacts(), ws.tracker()).run(parse_spec(TINY_SPEC))
+    assert resumed.ok, resumed.failed
+    assert sum(resumed.executed.values()) == 12 - len(done_before)
+    assert ratios_frame(store, resumed.experiment_id).equals(tiny_run["ratios"])
 
 
 def test_ccalib_resume_continues_from_the_database(

@@ -89,6 +89,25 @@ def test_claim_is_exclusive_and_stale_leases_are_released(db_url: str) -> None:
     assert store.release_stale() == 1
 
 
+def test_hand_back_returns_only_the_owners_running_jobs(db_url: str) -> None:
+    store = Store(db_url)
+    exp = store.register_experiment("e", {}, "h")
+    train, cal, ev = _dag()
+    store.add_jobs(exp, [train, cal, ev])
+    assert store.claim(train.key, "other-host:7", 60)  # a live lease of another driver
+    assert store.claim(cal.key, "me:1", 60)
+    assert store.hand_back([], "me:1") == 0
+    # ours goes back; another driver's job, and a pending one, are untouched
+    assert store.hand_back([train.key, cal.key, ev.key], "me:1") == 1
+    states = {j.key: (j.status, j.lease_owner, j.attempts) for j in store.jobs(exp)}
+    assert states == {
+        train.key: (RUNNING, "other-host:7", 1),
+        cal.key: (PENDING, None, 1),
+        ev.key: (PENDING, None, 0),
+    }
+    assert store.claim(cal.key, "next:2", 60)  # claimable again at once
+
+
 def test_failure_blocks_dependants_and_retry_unblocks(db_url: str) -> None:
     store = Store(db_url)
     exp = store.register_experiment("e", {}, "h")
