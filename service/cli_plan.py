@@ -5,6 +5,7 @@ nothing run and nothing written (the results database, if there is one, is opene
 from __future__ import annotations
 
 import os
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated
 
@@ -25,36 +26,68 @@ def _duration(seconds: float) -> str:
     return f"{seconds / 3600:.2f} h"
 
 
-def _store_facts(db_url: str, keys: list[str]) -> tuple[Rates, set[str], str]:
-    """Rates from the store's finished jobs and which of ``keys`` are done, read-only; no
-    database yet: no measurements (and nothing is created)."""
+@dataclass(frozen=True)
+class StoreFacts:
+    """What the store knows about a plan's jobs: rates, the keys done, and the nominal return
+    of each trained agent (train job key -> return)."""
+
+    rates: Rates
+    done: set[str]
+    nominal: dict[str, float]
+    note: str
+
+
+def _store_facts(db_url: str, keys: list[str]) -> StoreFacts:
+    """The store's facts about ``keys``, read-only; no database yet: none (and nothing is
+    created)."""
     from sqlalchemy.engine import make_url
     from sqlalchemy.orm import Session
 
-    from service.queries import done_keys, finished_jobs
+    from service.queries import done_keys, finished_jobs, nominal_returns
     from service.store import make_engine
 
     u = make_url(db_url)
     if u.get_backend_name() == "sqlite" and not Path(u.database or "").exists():
-        return Rates({}), set(), "no results database yet"
+        return StoreFacts(Rates({}), set(), {}, "no results database yet")
     engine = make_engine(db_url, readonly=True)
     try:
         with Session(engine) as s:
             rows = finished_jobs(s)
             done = done_keys(s, keys)
+            nominal = nominal_returns(s, keys)
     finally:
         engine.dispose()
-    return Rates.from_finished(rows), done, f"{len(rows)} finished jobs in the store"
+    return StoreFacts(
+        Rates.from_finished(rows), done, nominal, f"{len(rows)} finished jobs in the store"
+    )
 
 
 def plan_estimates(spec_paths: list[Path], db_url: str) -> tuple[list[JobEstimate], str]:
-    """Every job of the specs (shared jobs once), each with its expected CPU seconds."""
+    """Every job the specs need (shared jobs once), each with its expected CPU seconds. The
+    dependants of an agent already trained that a spec's seed filter drops are not needed by
+    that spec; agents not trained yet count in full (an upper bound)."""
     from service.planner import plan
 
     specs = [spec_or_exit(p) for p in spec_paths]  # exit 2 on an invalid spec
-    jobs = unique((j, s.evaluation.chunks) for s in specs for j in plan(s))
-    rates, done, facts = _store_facts(db_url, [j.key for j, _ in jobs])
-    return estimate(jobs, rates, done), facts
+    planned = [(s, plan(s)) for s in specs]
+    every = unique((j, s.evaluation.chunks) for s, jobs in planned for j in jobs)
+    facts = _store_facts(db_url, [j.key for j, _ in every])
+    needed: set[str] = set()
+    for spec, jobs in planned:
+        dropped = {
+            j.key for j in jobs
+            if j.kind == "train" and j.key in facts.nominal
+            and spec.drops_agent(facts.nominal[j.key])
+        }  # fmt: skip
+        needed |= {j.key for j in jobs if not dropped.intersection(j.parents)}
+    jobs = [(j, c) for j, c in every if j.key in needed]
+    note = facts.note
+    if len(jobs) < len(every):
+        note += f"; the seed filter drops {len(every) - len(jobs)} jobs (not counted)"
+    untrained = sum(j.kind == "train" and j.key not in facts.nominal for j, _ in jobs)
+    if untrained and any(s.agents.seed_filter == "uncalibrated" for s in specs):
+        note += f"; agents not trained yet count in full ({untrained})"
+    return estimate(jobs, facts.rates, facts.done), note
 
 
 def plan_table(estimates: list[JobEstimate]) -> Table:

@@ -230,6 +230,18 @@ def finished_jobs(session: Session) -> list[tuple[str, str, dict[str, Any], floa
     return [(k, kind, p, float(d)) for k, kind, p, d in rows]
 
 
+def nominal_returns(session: Session, keys: list[str]) -> dict[str, float]:
+    """Train job key -> the trained agent's nominal return, for those of ``keys`` trained."""
+    out: dict[str, float] = {}
+    for i in range(0, len(keys), 500):
+        part = keys[i : i + 500]
+        rows = session.execute(
+            select(Agent.job_key, Agent.nominal_return).where(Agent.job_key.in_(part))
+        )
+        out.update({k: float(r) for k, r in rows})
+    return out
+
+
 def done_keys(session: Session, keys: list[str]) -> set[str]:
     """Which of ``keys`` are done jobs (asked 500 at a time: SQL's bound-parameter limits)."""
     done: set[str] = set()

@@ -437,19 +437,16 @@ class Driver:
     @_retried
     def _apply_seed_filter(self, spec: ExperimentSpec, exp_id: int, train_keys: list[str]) -> None:
         """Dependants of an agent below the threshold are not needed by this experiment."""
-        threshold = spec.threshold()
         jobs = self.store.jobs(exp_id)
         parents = self.store.parents([j.key for j in jobs if j.kind != "train"])
         with self.store.session() as s:
             agents = {
                 a.job_key: a for a in s.scalars(select(Agent).where(Agent.job_key.in_(train_keys)))
             }
-        # the any_policy filter needs every seed's evaluations: nothing is skipped
-        screened = spec.agents.seed_filter == "uncalibrated"
         for key, agent in agents.items():
             # every calibrate and evaluate job of an agent has its train job as a parent
             deps = sorted(k for k, ps in parents.items() if key in ps)
-            self.store.set_skipped(exp_id, deps, screened and agent.nominal_return < threshold)
+            self.store.set_skipped(exp_id, deps, spec.drops_agent(agent.nominal_return))
 
     @_retried
     def _catch_up(self, spec: ExperimentSpec, exp_id: int, only: Any = None) -> None:

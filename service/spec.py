@@ -295,6 +295,11 @@ class ExperimentSpec(Strict):
         t = self.agents.threshold
         return float(REWARD_THRESHOLDS[self.env] if t is None else t)
 
+    def drops_agent(self, nominal_return: float) -> bool:
+        """Whether the seed filter drops an agent of this nominal return before it is
+        calibrated (the any-policy filter judges the evaluations instead: it drops none here)."""
+        return self.agents.seed_filter == "uncalibrated" and nominal_return < self.threshold()
+
     def r_min(self) -> float:
         from ccalib.agents import R_MIN
 

@@ -13,7 +13,7 @@ from typer.testing import CliRunner
 
 from service.cli import app
 from service.costs import DRIVER_S_PER_JOB, Rates, by_kind, critical_path, estimate, wall_time
-from service.models import Experiment, Job
+from service.models import Agent, Experiment, Job
 from service.planner import plan
 from service.spec import parse_spec
 from service.store import Store, sqlite_url
@@ -70,6 +70,36 @@ def test_plan_reads_finished_jobs_and_writes_nothing(tmp_path: Path):
     assert hashlib.sha256(db.read_bytes()).hexdigest() == before
     with Store(sqlite_url(db), migrate=False) as store, store.session() as s:
         assert s.scalar(select(func.count()).select_from(Experiment)) == 1
+
+
+@pytest.mark.parametrize("nominal, counted", [(-1.0, 7), (10.0, 12)])
+def test_plan_leaves_out_the_jobs_of_agents_the_seed_filter_drops(
+    tmp_path: Path, nominal: float, counted: int
+):
+    """Seed 0 trained with a nominal return below the tiny spec's threshold (0): its five
+    dependants (2 calibrations, 3 evaluations) are not needed, as the scheduler skips them;
+    at or above the threshold every job counts. Seed 1, untrained, counts in full."""
+    from service.cli_plan import plan_estimates
+
+    db = tmp_path / "ws" / "results.db"
+    spec = parse_spec(TINY_SPEC)
+    jobs = plan(spec)
+    train = next(j for j in jobs if j.kind == "train" and j.payload["seed"] == 0)
+    with Store(sqlite_url(db)) as store:
+        exp = store.register_experiment(spec.name, spec.model_dump(mode="json"), spec.spec_hash())
+        store.add_jobs(exp, jobs)
+        with store.session() as s:
+            s.execute(update(Job).where(Job.key == train.key).values(status="done"))
+            s.add(Agent(job_key=train.key, env=spec.env, physics="consistent", algo="dqn",
+                        seed=0, hyperparameters={}, nominal_return=nominal, nominal_episodes=5,
+                        train_seconds=1.0, model_uri="models/x.zip"))  # fmt: skip
+    estimates, note = plan_estimates([_spec_file(tmp_path)], sqlite_url(db))
+    assert len(estimates) == counted and len(jobs) == 12
+    assert {e.job.key for e in estimates if e.done} == {train.key}
+    if counted < len(jobs):
+        assert "the seed filter drops 5 jobs (not counted)" in note
+        assert all(train.key not in e.job.parents for e in estimates)
+    assert "agents not trained yet count in full (1)" in note
 
 
 def test_cost_model_rates_wall_time_and_split():
