@@ -121,30 +121,44 @@ def test_a_worker_killed_mid_job_is_retried_and_the_experiment_completes(
     assert len(ratios_frame(store, summary.experiment_id)) == 4
 
 
+def _start_tiny_driver(tmp_path: Path, ws: Workspace, output: int) -> subprocess.Popen[str]:
+    """``ccalib run`` of the tiny spec in a process (and session) of its own; ``output``:
+    where its stdout and stderr go (subprocess.DEVNULL or PIPE)."""
+    spec_path = tmp_path / "tiny.yaml"
+    spec_path.write_text(yaml.safe_dump(TINY_SPEC))
+    return subprocess.Popen(
+        [sys.executable, "-m", "service.cli", "run", str(spec_path), "-w", str(ws.root),
+         "--num-cpus", "2", "--no-progress"],
+        stdout=output, stderr=output, text=True, start_new_session=True,
+    )  # fmt: skip
+
+
+def _wait_for_jobs(
+    ws: Workspace, driver: subprocess.Popen[str], done: int, running: int = 0
+) -> None:
+    """Poll the store until at least ``done`` jobs are done and ``running`` run (or the
+    driver exits, or 240 s pass)."""
+    deadline = time.monotonic() + 240
+    while time.monotonic() < deadline and driver.poll() is None:
+        counts: dict[str, int] = {}
+        if (ws.root / "results.db").exists():
+            try:
+                df = run_query(ws.db_url, "SELECT status FROM jobs")
+                counts = df["status"].value_counts().to_dict()
+            except Exception:  # noqa: BLE001 — the schema may not exist yet
+                pass
+        if counts.get("done", 0) >= done and counts.get("running", 0) >= running:
+            return
+        time.sleep(0.2)
+
+
 def test_driver_killed_with_sigkill_resumes_to_the_same_ratios(
     tiny_run: dict[str, Any], tmp_path: Path, closing: Closing
 ) -> None:
-    spec_path = tmp_path / "tiny.yaml"
-    spec_path.write_text(yaml.safe_dump(TINY_SPEC))
     ws = closing(Workspace.resolve(tmp_path / "ws"))
-    driver = subprocess.Popen(
-        [sys.executable, "-m", "service.cli", "run", str(spec_path), "-w", str(ws.root),
-         "--num-cpus", "2", "--no-progress"],
-        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
-    )  # fmt: skip
+    driver = _start_tiny_driver(tmp_path, ws, subprocess.DEVNULL)
     try:
-        deadline = time.monotonic() + 240
-        done = 0
-        while time.monotonic() < deadline:
-            if (ws.root / "results.db").exists():
-                try:
-                    df = run_query(ws.db_url, "SELECT status FROM jobs")
-                    done = int((df["status"] == "done").sum()) if len(df) else 0
-                except Exception:  # noqa: BLE001 — the schema may not exist yet
-                    done = 0
-            if done >= 3 or driver.poll() is not None:
-                break
-            time.sleep(0.2)
+        _wait_for_jobs(ws, driver, done=3)
         assert driver.poll() is None, "the driver finished before it could be killed"
         os.kill(driver.pid, signal.SIGKILL)
         driver.wait(timeout=30)
@@ -177,27 +191,10 @@ def test_driver_killed_with_sigkill_resumes_to_the_same_ratios(
 def test_driver_stopped_with_sigterm_hands_back_its_jobs_and_resumes(
     tiny_run: dict[str, Any], tmp_path: Path, closing: Closing
 ) -> None:
-    spec_path = tmp_path / "tiny.yaml"
-    spec_path.write_text(yaml.safe_dump(TINY_SPEC))
     ws = closing(Workspace.resolve(tmp_path / "ws"))
-    driver = subprocess.Popen(
-        [sys.executable, "-m", "service.cli", "run", str(spec_path), "-w", str(ws.root),
-         "--num-cpus", "2", "--no-progress"],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
-    )  # fmt: skip
+    driver = _start_tiny_driver(tmp_path, ws, subprocess.PIPE)
     try:
-        deadline = time.monotonic() + 240
-        seen: dict[str, int] = {}
-        while time.monotonic() < deadline and driver.poll() is None:
-            if (ws.root / "results.db").exists():
-                try:
-                    seen = run_query(ws.db_url, "SELECT status FROM jobs")["status"]
-                    seen = seen.value_counts().to_dict()
-                except Exception:  # noqa: BLE001 — the schema may not exist yet
-                    seen = {}
-            if seen.get("done", 0) >= 3 and seen.get("running", 0) >= 1:
-                break
-            time.sleep(0.2)
+        _wait_for_jobs(ws, driver, done=3, running=1)
         assert driver.poll() is None, "the driver finished before it could be stopped"
         os.kill(driver.pid, signal.SIGTERM)
         # `ray job stop` allows 3 s before SIGKILL; the hand-back happens well inside that
