@@ -44,17 +44,27 @@ def palette(names: Sequence[str]) -> dict[str, str]:
     return {name: OKABE_ITO[i % len(OKABE_ITO)] for i, name in enumerate(names)}
 
 
-def save(fig: Figure, path: PathArg) -> Figure:
-    """Save ``fig`` to each path (format from its suffix); return ``fig``."""
+# what makes a saved file differ between two saves of the same figure: the creation date
+# (SVG, PDF) and the SVG element ids, random unless salted
+_UNDATED = {".png": {}, ".svg": {"Date": None}, ".pdf": {"CreationDate": None}}
+
+
+def save(fig: Figure, path: PathArg, dpi: int = _DPI, tight: bool = True) -> Figure:
+    """Save ``fig`` to each path (format from its suffix), the same bytes for the same figure
+    (no date, fixed SVG ids); return ``fig``. ``tight``: crop to the drawn area."""
+    import matplotlib
+
     if path is None:
         return fig
     paths = [path] if isinstance(path, str | PathLike) else list(path)
     for p in paths:
         p = Path(p)
-        if p.suffix.lower() not in (".png", ".svg", ".pdf"):
+        if p.suffix.lower() not in _UNDATED:
             raise ValueError(f"path must end in .png, .svg or .pdf; got {str(p)!r}")
         p.parent.mkdir(parents=True, exist_ok=True)
-        fig.savefig(p, dpi=_DPI, bbox_inches="tight")
+        with matplotlib.rc_context({"svg.hashsalt": "ccalib"}):
+            fig.savefig(p, dpi=dpi, bbox_inches="tight" if tight else None,
+                        metadata=_UNDATED[p.suffix.lower()])  # fmt: skip
     return fig
 
 

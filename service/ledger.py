@@ -171,6 +171,8 @@ def draw(frame: pd.DataFrame, path: Path) -> list[Path]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from ccalib import plots
+
     groups = list(frame.groupby(["env", "method"], sort=False))
     fig, axes = plt.subplots(len(groups), 1, figsize=(9, 2.2 * max(len(groups), 1)), squeeze=False)
     for ax, ((env, method), g) in zip(axes[:, 0], groups, strict=True):
@@ -189,9 +191,7 @@ def draw(frame: pd.DataFrame, path: Path) -> list[Path]:
         ax.set_ylabel("IQM ratio", fontsize=8)
     fig.tight_layout()
     out = [path.with_suffix(".png"), path.with_suffix(".svg")]
-    for p in out:
-        fig.savefig(p, dpi=110)
-    plt.close(fig)
+    plt.close(plots.save(fig, out, dpi=110, tight=False))
     return out
 
 

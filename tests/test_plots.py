@@ -161,3 +161,16 @@ def test_bad_inputs_and_save_suffix(returns: pd.DataFrame, tmp_path: Path) -> No
 def test_palette_is_stable_and_colour_blind_safe() -> None:
     p = plots.palette(["a", "b", "c"])
     assert p == {"a": plots.OKABE_ITO[0], "b": plots.OKABE_ITO[1], "c": plots.OKABE_ITO[2]}
+
+
+@pytest.mark.parametrize("suffix", [".png", ".svg", ".pdf"])
+def test_saving_the_same_figure_twice_gives_the_same_bytes(
+    returns: pd.DataFrame, tmp_path: Path, suffix: str
+) -> None:
+    """Committed figures only change when their data does: no date, no random SVG ids."""
+    import matplotlib.pyplot as plt
+
+    first, second = tmp_path / f"a{suffix}", tmp_path / f"b{suffix}"
+    for path in (first, second):
+        plt.close(plots.robustness_curves(returns, path=path, param="length", nominal=1.0))
+    assert first.read_bytes() == second.read_bytes()

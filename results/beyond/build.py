@@ -23,6 +23,7 @@ nominal return a method gives up (negative: it gains).
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import matplotlib
@@ -32,6 +33,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
+from ccalib import plots  # noqa: E402
 from ccalib.envs.specs import SHIFTS  # noqa: E402
 from ccalib.stats import unpaired_headline  # noqa: E402
 from service.report.data import improvement_frame  # noqa: E402
@@ -110,6 +112,14 @@ def _row(env, method, comparison, head, lo, hi, n, poi, nom_c, nom_u) -> dict:  
                               float((nom_u - nom_c) / abs(nom_u))], strict=True))  # fmt: skip
 
 
+def episodes(folder: Path) -> int:
+    """The paired episodes per shift value of a report folder, as its report.md states."""
+    match = re.search(r"; (\d+) paired episodes each", (folder / "report.md").read_text())
+    if match is None:
+        raise ValueError(f"{folder / 'report.md'} does not state its episodes per shift value")
+    return int(match.group(1))
+
+
 def table(root: Path = HERE) -> pd.DataFrame:
     rows: list[dict] = []
     for short, env in ENVS.items():
@@ -119,7 +129,8 @@ def table(root: Path = HERE) -> pd.DataFrame:
         rows += paired_rows(plain, env)
         embedding = root / f"beyond-{short}-embedding"  # fewer episodes: its own rows
         if (embedding / "summary.csv").is_file():
-            rows += [{**r, "method": f"{r['method']} (50 episodes)"}
+            n = episodes(embedding)
+            rows += [{**r, "method": f"{r['method']} ({n} episodes)"}
                      for r in paired_rows(embedding, env)]  # fmt: skip
         randomised = root / f"beyond-{short}-randomised"
         if (randomised / "summary.csv").is_file():
@@ -192,9 +203,7 @@ def draw(frame: pd.DataFrame, stem: Path) -> None:
     fig.suptitle("Beyond the thesis: headline ratio per method\nblue: against the same agent "
                  "uncalibrated; green: against plain DQN (unpaired)", fontsize=9)  # fmt: skip
     fig.tight_layout()
-    for suffix in (".png", ".svg"):
-        fig.savefig(stem.with_suffix(suffix), dpi=120)
-    plt.close(fig)
+    plt.close(plots.save(fig, [stem.with_suffix(".png"), stem.with_suffix(".svg")], tight=False))
 
 
 INTRO = """# Beyond the thesis: which post-hoc mechanism makes a DQN more robust
