@@ -137,13 +137,15 @@ def write_specs(out: Path = SPECS) -> list[Path]:
 
 
 def collect(store: Any, entries: tuple[Entry, ...] | list[Entry] = LEDGER) -> pd.DataFrame:
-    """The ledger rows of every step of ``entries`` whose experiment is in ``store``."""
+    """The ledger rows of every step of ``entries`` whose experiment in ``store`` is done (a
+    run that stopped part-way, its status ``running`` or ``incomplete``, is left out)."""
     from service.report import build_report
 
     rows = []
     for entry in entries:
         for step in steps(entry):
-            if store.experiment(step.name) is None:
+            experiment = store.experiment(step.name)
+            if experiment is None or experiment.status != "done":
                 continue
             rep = build_report(store, step.name)
             thesis = rep.spec.report.thesis_interval

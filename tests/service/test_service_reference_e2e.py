@@ -63,6 +63,9 @@ def test_a_reference_run_evaluates_every_seed_filters_by_any_policy_and_feeds_th
     reports = [build_report(store, s.name) for s in chain[:2]]
     assert frame.iloc[0]["ci_lo"] == reports[0].thesis_headline()["dqn/cc-disc"]["ci_lo"]
     assert frame.iloc[1]["ci_lo"] == reports[1].headline()["dqn/cc-disc"]["ci_lo"]
+    # a step whose run stopped part-way is not in the ledger
+    store.set_experiment_status(store.experiment(chain[1].name).id, "incomplete")
+    assert list(collect(store, [entry])["step"]) == [0]
     png, svg = draw(frame, tmp_path / "ledger.png")
     assert png.stat().st_size > 10_000 and svg.is_file()
 
