@@ -189,6 +189,16 @@ def draw(frame: pd.DataFrame, path: Path) -> list[Path]:
         ax.axhline(1.0, color="0.4", linewidth=0.6)
         ax.set_xticks(list(x), [f"{s}: {c}" for s, c in zip(g["step"], g["change"], strict=True)],
                       rotation=30, ha="right", fontsize=7)  # fmt: skip
+        # an interval far past the published one (ratios near r_min) would flatten the bars:
+        # clip the axis there and print the clipped upper bounds
+        top = 1.25 * max(pub["published_hi"], g["headline"].max())
+        if g["ci_hi"].max() > top:
+            bottom = min(pub["published_lo"], g["ci_lo"].min(), 1.0)
+            ax.set_ylim(bottom - 0.05 * (top - bottom), top)
+            for i, hi in zip(x, g["ci_hi"], strict=True):
+                if hi > top:
+                    ax.annotate(f"↑{hi:.1f}", (i, top), xytext=(3, -8),
+                                textcoords="offset points", ha="left", fontsize=6)  # fmt: skip
         ax.set_title(f"{env} {method}", fontsize=9, loc="left")
         ax.set_ylabel("IQM ratio", fontsize=8)
     fig.tight_layout()
