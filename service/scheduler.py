@@ -336,7 +336,7 @@ class Driver:
                     )
                     last_beat = time.monotonic()
         except KeyboardInterrupt:  # Ctrl-C, or SIGTERM from `ray job stop` / kill (ccalib run)
-            self._stopped(exp_id, [j.key for j in in_flight.values()])
+            self._stopped(exp_id)
             raise
         finally:
             for ref in in_flight:
@@ -349,15 +349,15 @@ class Driver:
         self._progress(summary, exp_id, {})
         return summary
 
-    def _stopped(self, exp_id: int, in_flight: list[str]) -> None:
-        """A stopped run hands its in-flight jobs back to the queue and is marked incomplete;
+    def _stopped(self, exp_id: int) -> None:
+        """A stopped run hands every job it holds back to the queue and is marked incomplete;
         without the database (or on any error) the leases lapse as after a crash."""
         try:
-            back = self.store.hand_back(in_flight, self.owner)
+            back = self.store.hand_back(self.owner)
             self.store.set_experiment_status(exp_id, "incomplete")
-            log.info("stopped: %d in-flight jobs went back to the queue", back)
+            log.info("stopped: %d jobs went back to the queue", back)
         except Exception:  # noqa: BLE001 — stopping must not fail; release_stale covers it
-            log.warning("stopped: could not hand back %d jobs", len(in_flight), exc_info=True)
+            log.warning("stopped: could not hand back this driver's jobs", exc_info=True)
 
     def _take_in(self, spec: ExperimentSpec, exp_id: int, shared: SharedJobs) -> None:
         """Jobs of other drivers: release those whose driver is gone (to be claimed again) and

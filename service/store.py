@@ -331,16 +331,15 @@ class Store:
                 released += res.rowcount
         return released
 
-    def hand_back(self, keys: Sequence[str], owner: str) -> int:
-        """Return ``owner``'s running ``keys`` to ``pending`` at once (a driver that is stopped
-        hands back what it had in flight, so no other driver waits for the lease to lapse).
-        Returns how many went back."""
-        if not keys:
-            return 0
+    def hand_back(self, owner: str) -> int:
+        """Return every job running under ``owner``'s lease to ``pending`` at once (a driver
+        that is stopped hands back all it holds, including a job claimed but not yet
+        submitted or one finished but not yet recorded, so no other driver waits for the
+        lease to lapse). Returns how many went back."""
         with self.session() as s:
             res = s.execute(
                 update(Job)
-                .where(Job.key.in_(keys), Job.lease_owner == owner, Job.status == RUNNING)
+                .where(Job.lease_owner == owner, Job.status == RUNNING)
                 .values(status=PENDING, lease_owner=None, lease_expires_at=None)
             )
             return int(res.rowcount)

@@ -96,9 +96,9 @@ def test_hand_back_returns_only_the_owners_running_jobs(db_url: str) -> None:
     store.add_jobs(exp, [train, cal, ev])
     assert store.claim(train.key, "other-host:7", 60)  # a live lease of another driver
     assert store.claim(cal.key, "me:1", 60)
-    assert store.hand_back([], "me:1") == 0
+    assert store.hand_back("nobody:9") == 0
     # ours goes back; another driver's job, and a pending one, are untouched
-    assert store.hand_back([train.key, cal.key, ev.key], "me:1") == 1
+    assert store.hand_back("me:1") == 1
     states = {j.key: (j.status, j.lease_owner, j.attempts) for j in store.jobs(exp)}
     assert states == {
         train.key: (RUNNING, "other-host:7", 1),
