@@ -37,9 +37,9 @@ class StoreFacts:
     note: str
 
 
-def _store_facts(db_url: str, keys: list[str]) -> StoreFacts:
-    """The store's facts about ``keys``, read-only; no database yet: none (and nothing is
-    created)."""
+def _store_facts(db_url: str, keys: list[str], train_keys: list[str]) -> StoreFacts:
+    """The store's facts about ``keys`` (nominal returns: of ``train_keys``), read-only; no
+    database yet: none (and nothing is created)."""
     from sqlalchemy.engine import make_url
     from sqlalchemy.orm import Session
 
@@ -54,7 +54,7 @@ def _store_facts(db_url: str, keys: list[str]) -> StoreFacts:
         with Session(engine) as s:
             rows = finished_jobs(s)
             done = done_keys(s, keys)
-            nominal = nominal_returns(s, keys)
+            nominal = nominal_returns(s, train_keys)
     finally:
         engine.dispose()
     return StoreFacts(
@@ -71,7 +71,8 @@ def plan_estimates(spec_paths: list[Path], db_url: str) -> tuple[list[JobEstimat
     specs = [spec_or_exit(p) for p in spec_paths]  # exit 2 on an invalid spec
     planned = [(s, plan(s)) for s in specs]
     every = unique((j, s.evaluation.chunks) for s, jobs in planned for j in jobs)
-    facts = _store_facts(db_url, [j.key for j, _ in every])
+    train = [j.key for j, _ in every if j.kind == "train"]
+    facts = _store_facts(db_url, [j.key for j, _ in every], train)
     needed: set[str] = set()
     for spec, jobs in planned:
         dropped = {

@@ -230,11 +230,15 @@ def finished_jobs(session: Session) -> list[tuple[str, str, dict[str, Any], floa
     return [(k, kind, p, float(d)) for k, kind, p, d in rows]
 
 
+def _batches(keys: list[str], size: int = 500) -> list[list[str]]:
+    """``keys`` in lists of ``size`` (SQL's bound-parameter limits)."""
+    return [keys[i : i + size] for i in range(0, len(keys), size)]
+
+
 def nominal_returns(session: Session, keys: list[str]) -> dict[str, float]:
     """Train job key -> the trained agent's nominal return, for those of ``keys`` trained."""
     out: dict[str, float] = {}
-    for i in range(0, len(keys), 500):
-        part = keys[i : i + 500]
+    for part in _batches(keys):
         rows = session.execute(
             select(Agent.job_key, Agent.nominal_return).where(Agent.job_key.in_(part))
         )
@@ -245,7 +249,6 @@ def nominal_returns(session: Session, keys: list[str]) -> dict[str, float]:
 def done_keys(session: Session, keys: list[str]) -> set[str]:
     """Which of ``keys`` are done jobs (asked 500 at a time: SQL's bound-parameter limits)."""
     done: set[str] = set()
-    for i in range(0, len(keys), 500):
-        part = keys[i : i + 500]
+    for part in _batches(keys):
         done |= set(session.scalars(select(Job.key).where(Job.key.in_(part), Job.status == "done")))
     return done
