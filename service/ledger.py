@@ -9,6 +9,8 @@ experiment spec; steps that change only statistics reuse every job (content keys
     python -m service.ledger specs [--out experiments/thesis/ledger]
     ccalib run experiments/thesis/ledger/<step>.yaml ...       # the runs
     python -m service.ledger collect -w WORKSPACE [--out results/thesis/ledger.csv]
+    python -m service.ledger figure [CSV]      # results/thesis/ledger.png and .svg
+    python -m service.ledger table [CSV]       # the README's step tables, one per number
 """
 
 from __future__ import annotations
@@ -207,6 +209,23 @@ def draw(frame: pd.DataFrame, path: Path) -> list[Path]:
     return out
 
 
+def markdown(frame: pd.DataFrame) -> dict[str, str]:
+    """The README's step table of each published number (``frame``: :func:`collect`'s rows),
+    keyed by the chain's name, e.g. ``ledger-lunarlander-k25-cc-nn`` (its steps' prefix)."""
+    chains = frame["experiment"].str.rsplit("-", n=1).str[0]
+    tables = {}
+    for chain, g in frame.groupby(chains, sort=False):
+        lines = ["| step | restores | headline | interval | seeds |", "|---|---|---|---|---|"]
+        for r in g.sort_values("step").itertuples():
+            kind = "mean of per-shift bounds" if r.interval == "mean of bounds" else "bootstrap"
+            lines.append(
+                f"| {r.step} | {r.change} | **{r.headline:.3f}** | "
+                f"{r.ci_lo:.3f} – {r.ci_hi:.3f} ({kind}) | {r.n_seeds} |"
+            )
+        tables[str(chain)] = "\n".join(lines)
+    return tables
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="python -m service.ledger", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -217,7 +236,13 @@ def main(argv: list[str] | None = None) -> None:
     p_collect.add_argument("--out", type=Path, default=ROOT / "results" / "thesis" / "ledger.csv")
     p_draw = sub.add_parser("figure", help="draw the ledger CSV")
     p_draw.add_argument("csv", type=Path, nargs="?", default=ROOT / "results/thesis/ledger.csv")
+    p_table = sub.add_parser("table", help="print the README's step tables from the ledger CSV")
+    p_table.add_argument("csv", type=Path, nargs="?", default=ROOT / "results/thesis/ledger.csv")
     args = parser.parse_args(argv)
+    if args.command == "table":
+        for chain, text in markdown(pd.read_csv(args.csv)).items():
+            print(f"{chain}\n\n{text}\n")
+        return
     if args.command == "figure":
         for path in draw(pd.read_csv(args.csv), args.csv.with_suffix(".png")):
             print(path)

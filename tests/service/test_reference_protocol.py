@@ -255,3 +255,21 @@ def test_the_committed_ledger_specs_are_the_generated_ones(tmp_path: Path) -> No
     fresh = {p.name: p.read_text() for p in write_specs(tmp_path)}
     committed = {p.name: p.read_text() for p in SPECS.glob("*.yaml")}
     assert committed == fresh, "run: python -m service.ledger specs"
+
+
+def test_the_readme_ledger_tables_are_drawn_from_the_committed_csv() -> None:
+    import pandas as pd
+
+    from service.ledger import LEDGER, markdown
+
+    root = Path(__file__).resolve().parents[2]
+    frame = pd.read_csv(root / "results" / "thesis" / "ledger.csv")
+    tables = markdown(frame)
+    readme = (root / "README.md").read_text()
+    # one table per chain with a finished step, each step once, as the CSV has them
+    assert set(tables) == {e.rsplit("-", 1)[0] for e in frame["experiment"]}
+    assert set(tables) <= {f"ledger-{e.short}-{e.method}" for e in LEDGER}
+    for chain, table in tables.items():
+        assert table in readme, f"run: python -m service.ledger table, for {chain}"
+        rows = table.splitlines()[2:]
+        assert len(rows) == (frame["experiment"].str.startswith(chain + "-")).sum()
