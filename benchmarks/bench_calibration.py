@@ -148,6 +148,17 @@ def selection_table(data, batches: tuple[int, ...], reps: int) -> list[str]:
     return rows
 
 
+def thesis_ccnn(**options) -> CCNN:
+    """CC-NN with the thesis settings of the module docstring (alpha 0.1, k 50, cut-off 0.9)."""
+    return CCNN(alpha=0.1, k=50, max_distance_quantile=0.9, **options)
+
+
+def probe_states(t: Transitions, seed: int, n: int = 250) -> np.ndarray:
+    """(n, obs_dim) query states: calibration states nudged off the points themselves."""
+    rng = np.random.default_rng(seed)
+    return t.obs[rng.integers(0, len(t), n)] + 0.01
+
+
 def index_table(data, reps: int) -> list[str]:
     rows = [
         "| env | index | fit ms | offsets µs, batch 250 | offsets µs, batch 1 | "
@@ -155,13 +166,12 @@ def index_table(data, reps: int) -> list[str]:
         "|---|---|---|---|---|---|",
     ]
     for env_id, (t, q_fn, _, exact) in data.items():
-        rng = np.random.default_rng(2)
-        obs250 = t.obs[rng.integers(0, len(t), 250)] + 0.01
+        obs250 = probe_states(t, seed=2)
         obs1 = obs250[:1]
         ref = exact.offsets(obs250)
         for index in INDEXES:
             t0 = time.perf_counter()
-            nn = CCNN(alpha=0.1, k=50, max_distance_quantile=0.9, index=index).fit(t, q_fn, 0.99)
+            nn = thesis_ccnn(index=index).fit(t, q_fn, 0.99)
             fit_ms = (time.perf_counter() - t0) * 1e3
             m = interleaved_medians(
                 {
@@ -188,12 +198,10 @@ def embedding_index_table(data, envs: tuple[str, ...], reps: int) -> list[str]:
     ]
     for env_id in envs:
         t, q_fn, _, _ = data[env_id]
-        rng = np.random.default_rng(3)
-        obs250 = t.obs[rng.integers(0, len(t), 250)] + 0.01
+        obs250 = probe_states(t, seed=3)
         fitted, fit_s = {}, {}
         for index in INDEXES:
-            nn = CCNN(alpha=0.1, k=50, max_distance_quantile=0.9, index=index,
-                      features="embedding").use_embedding(q_fn.hidden_layers)  # fmt: skip
+            nn = thesis_ccnn(index=index, features="embedding").use_embedding(q_fn.hidden_layers)
             t0 = time.thread_time()
             fitted[index] = nn.fit(t, q_fn, 0.99)
             fit_s[index] = time.thread_time() - t0
@@ -245,7 +253,7 @@ def run(quick: bool) -> None:
         assert t.obs_dim == d, (env_id, t.obs_dim)
         q_fn = make_q(d, a, seed=0)
         disc = CCDisc(alpha=0.01, bins=6, min_calib=50, max_calib=500).fit(t, q_fn, 0.99)
-        nn = CCNN(alpha=0.1, k=50, max_distance_quantile=0.9, index="brute").fit(t, q_fn, 0.99)
+        nn = thesis_ccnn(index="brute").fit(t, q_fn, 0.99)
         data[env_id] = (t, q_fn, disc, nn)
     lines = [
         "# Calibration benchmark",
@@ -268,8 +276,7 @@ def run(quick: bool) -> None:
         "",
     ]
     data_default = {
-        k: (t, q, disc, CCNN(alpha=0.1, k=50, max_distance_quantile=0.9).fit(t, q, 0.99))
-        for k, (t, q, disc, _) in data.items()
+        k: (t, q, disc, thesis_ccnn().fit(t, q, 0.99)) for k, (t, q, disc, _) in data.items()
     }
     lines += selection_table(data_default, (1, 250, 1000) if not quick else (1, 250), reps)
     lines += ["", "## CC-NN index comparison (k = 50, all four actions)", ""]
