@@ -1,8 +1,8 @@
 """The "Beyond the thesis" table (#15): which post-hoc mechanism makes a DQN more robust.
 
 ``python results/beyond/build.py`` reads the committed report folders beside this file
-(``beyond-<env>/``, ``beyond-<env>-embedding/`` and ``beyond-<env>-randomised/``, each as
-``ccalib run`` wrote it) and
+(``beyond-<env>/``, ``beyond-<env>-embedding/``, ``beyond-<env>-alpha/`` and
+``beyond-<env>-randomised/``, each as ``ccalib run`` wrote it) and
 writes ``beyond.csv``, ``report.md`` and ``beyond.png``/``.svg``. Nothing here reruns an
 experiment; every number comes from the folders' ``summary.csv``, ``ratios.csv``,
 ``agents.csv`` and ``evaluations.csv``.
@@ -132,6 +132,9 @@ def table(root: Path = HERE) -> pd.DataFrame:
             n = episodes(embedding)
             rows += [{**r, "method": f"{r['method']} ({n} episodes)"}
                      for r in paired_rows(embedding, env)]  # fmt: skip
+        alpha = root / f"beyond-{short}-alpha"  # a sweep of alpha, its labels say which
+        if (alpha / "summary.csv").is_file():
+            rows += paired_rows(alpha, env)
         randomised = root / f"beyond-{short}-randomised"
         if (randomised / "summary.csv").is_file():
             rows += [{**r, "method": f"randomised: {r['method']} vs randomised"}
