@@ -61,14 +61,23 @@ def _execute(specs, ws, ray_address: str | None, num_cpus: int | None, progress:
         with _sigterm_stops() as stopped_by:
             try:
                 return _run_each(specs, ws, store, tracker, log, progress)
-            except KeyboardInterrupt:
-                err.print(
-                    f"stopped by {stopped_by[0].name}: the jobs in flight went back to the "
-                    "queue and every finished job is kept; the same `ccalib run` (or "
-                    "`ccalib resume NAME`) continues",
-                    markup=False,
-                )
+            except KeyboardInterrupt as stop:
+                err.print(f"stopped by {stopped_by[0].name}: {_stop_message(stop)}", markup=False)
                 return 128 + stopped_by[0].value
+
+
+def _stop_message(stop: KeyboardInterrupt) -> str:
+    """What became of the jobs in flight when ``stop`` ended the run, and how to continue."""
+    from service.scheduler import RunStopped
+
+    resume = "the same `ccalib run` (or `ccalib resume NAME`) continues"
+    if isinstance(stop, RunStopped) and not stop.handed_back:
+        return (
+            "the results database could not be reached, so the jobs in flight stay claimed "
+            "until a `ccalib run` on this host starts or their leases lapse "
+            f"({stop.lease_s:.0f} s); every finished job is kept; {resume}"
+        )
+    return f"the jobs in flight went back to the queue and every finished job is kept; {resume}"
 
 
 @contextlib.contextmanager

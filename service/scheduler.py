@@ -170,6 +170,16 @@ def cluster_cpus() -> int:
     return max(1, int(ray.cluster_resources().get("CPU", 1)))
 
 
+class RunStopped(KeyboardInterrupt):
+    """A driver stopped by Ctrl-C or SIGTERM. ``handed_back``: whether its jobs went back to
+    the queue; if not (the database was away), they stay claimed until a driver on this host
+    starts (the owner is a dead process) or their leases lapse after ``lease_s`` seconds."""
+
+    def __init__(self, handed_back: bool, lease_s: float) -> None:
+        super().__init__(handed_back, lease_s)
+        self.handed_back, self.lease_s = handed_back, lease_s
+
+
 class Driver:
     """Runs experiments: plan → enqueue → dispatch → record → ratios."""
 
@@ -335,9 +345,8 @@ class Driver:
                         self.lease_s,
                     )
                     last_beat = time.monotonic()
-        except KeyboardInterrupt:  # Ctrl-C, or SIGTERM from `ray job stop` / kill (ccalib run)
-            self._stopped(exp_id)
-            raise
+        except KeyboardInterrupt as stop:  # Ctrl-C, or SIGTERM from `ray job stop` / kill
+            raise RunStopped(self._stopped(exp_id), self.lease_s) from stop
         finally:
             for ref in in_flight:
                 for task in (ref, *self._parts.pop(ref, ())):
@@ -349,15 +358,18 @@ class Driver:
         self._progress(summary, exp_id, {})
         return summary
 
-    def _stopped(self, exp_id: int) -> None:
+    def _stopped(self, exp_id: int) -> bool:
         """A stopped run hands every job it holds back to the queue and is marked incomplete;
-        without the database (or on any error) the leases lapse as after a crash."""
+        without the database (or on any error) the leases lapse as after a crash. Returns
+        whether the jobs went back."""
         try:
             back = self.store.hand_back(self.owner)
             self.store.set_experiment_status(exp_id, "incomplete")
             log.info("stopped: %d jobs went back to the queue", back)
+            return True
         except Exception:  # noqa: BLE001 — stopping must not fail; release_stale covers it
             log.warning("stopped: could not hand back this driver's jobs", exc_info=True)
+            return False
 
     def _take_in(self, spec: ExperimentSpec, exp_id: int, shared: SharedJobs) -> None:
         """Jobs of other drivers: release those whose driver is gone (to be claimed again) and

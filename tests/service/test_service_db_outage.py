@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import signal
 import sqlite3
 import subprocess
 import sys
@@ -226,6 +227,40 @@ def test_sqlite_locked_past_the_busy_timeout_is_retried(
     assert code == 0, output
     assert "database is locked" in output and "results database back" in output
     _check_complete(url, tiny_run["ratios"])
+
+
+def test_sigterm_while_sqlite_is_locked_says_the_jobs_stay_claimed_and_resume_completes(
+    spec_file: Path, tmp_path: Path, tiny_run: dict[str, Any]
+) -> None:
+    """Stopped while the database is unreachable, the driver cannot hand its jobs back: it
+    still exits 143, says they stay claimed (not that they went back), and the next driver on
+    this host releases them at once (their owner is a dead process)."""
+    ws = tmp_path / "ws"
+    db = ws / "results.db"
+    url = f"sqlite:///{db}"
+    proc, out = _start(
+        ["run", str(spec_file), "--workspace", str(ws)], tmp_path, "run",
+        CCALIB_SQLITE_BUSY_MS="500",
+    )  # fmt: skip
+    _wait_for(url, proc, out, done=1, running=1)
+    holder = sqlite3.connect(db, timeout=30, isolation_level=None)
+    try:
+        holder.execute("BEGIN EXCLUSIVE")
+        proc.send_signal(signal.SIGTERM)
+        code, output = _finish(proc, out, timeout=60)
+        holder.execute("COMMIT")
+    finally:
+        holder.close()
+    assert code == 143, output
+    assert "stopped by SIGTERM: the results database could not be reached" in output, output
+    assert "stay claimed" in output and "went back to the queue" not in output
+    assert "Traceback" not in output
+    assert _scalar(url, "SELECT count(*) FROM jobs WHERE status = 'running'") >= 1
+    _check_consistent(url)
+    proc, out = _start(["resume", "tiny", "--workspace", str(ws)], tmp_path, "resume")
+    code, output = _finish(proc, out)
+    assert code == 0, output
+    _check_complete(url, tiny_run["ratios"], attempts_one=False)
 
 
 def test_errors_are_classified_and_the_limit_spans_the_outage(tmp_path: Path) -> None:
