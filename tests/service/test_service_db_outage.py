@@ -205,24 +205,34 @@ def test_postgres_away_past_the_limit_exits_1_and_resume_completes(
     assert _scalar(url, "SELECT max(attempts) FROM jobs") <= 2
 
 
-def test_sqlite_locked_past_the_busy_timeout_is_retried(
-    spec_file: Path, tmp_path: Path, tiny_run: dict[str, Any]
-) -> None:
-    ws = tmp_path / "ws"
-    db = ws / "results.db"
+@contextlib.contextmanager
+def _locked_mid_run(
+    spec_file: Path, tmp_path: Path
+) -> Iterator[tuple[subprocess.Popen, Path, str]]:
+    """A `ccalib run` on SQLite (busy timeout 0.5 s) with a job done and one running, and a
+    connection holding the file under ``BEGIN EXCLUSIVE`` (every other writer: `database is
+    locked`) until the block's end. Yields (process, its output file, db URL)."""
+    db = tmp_path / "ws" / "results.db"
     url = f"sqlite:///{db}"
     proc, out = _start(
-        ["run", str(spec_file), "--workspace", str(ws)], tmp_path, "run",
+        ["run", str(spec_file), "--workspace", str(db.parent)], tmp_path, "run",
         CCALIB_SQLITE_BUSY_MS="500",
     )  # fmt: skip
     _wait_for(url, proc, out, done=1, running=1)
     holder = sqlite3.connect(db, timeout=30, isolation_level=None)
     try:
-        holder.execute("BEGIN EXCLUSIVE")  # every other writer: `database is locked` after 0.5 s
-        time.sleep(6)
+        holder.execute("BEGIN EXCLUSIVE")
+        yield proc, out, url
         holder.execute("COMMIT")
     finally:
         holder.close()
+
+
+def test_sqlite_locked_past_the_busy_timeout_is_retried(
+    spec_file: Path, tmp_path: Path, tiny_run: dict[str, Any]
+) -> None:
+    with _locked_mid_run(spec_file, tmp_path) as (proc, out, url):
+        time.sleep(6)
     code, output = _finish(proc, out)
     assert code == 0, output
     assert "database is locked" in output and "results database back" in output
@@ -235,29 +245,16 @@ def test_sigterm_while_sqlite_is_locked_says_the_jobs_stay_claimed_and_resume_co
     """Stopped while the database is unreachable, the driver cannot hand its jobs back: it
     still exits 143, says they stay claimed (not that they went back), and the next driver on
     this host releases them at once (their owner is a dead process)."""
-    ws = tmp_path / "ws"
-    db = ws / "results.db"
-    url = f"sqlite:///{db}"
-    proc, out = _start(
-        ["run", str(spec_file), "--workspace", str(ws)], tmp_path, "run",
-        CCALIB_SQLITE_BUSY_MS="500",
-    )  # fmt: skip
-    _wait_for(url, proc, out, done=1, running=1)
-    holder = sqlite3.connect(db, timeout=30, isolation_level=None)
-    try:
-        holder.execute("BEGIN EXCLUSIVE")
+    with _locked_mid_run(spec_file, tmp_path) as (proc, out, url):
         proc.send_signal(signal.SIGTERM)
         code, output = _finish(proc, out, timeout=60)
-        holder.execute("COMMIT")
-    finally:
-        holder.close()
     assert code == 143, output
     assert "stopped by SIGTERM: the results database could not be reached" in output, output
     assert "stay claimed" in output and "went back to the queue" not in output
     assert "Traceback" not in output
     assert _scalar(url, "SELECT count(*) FROM jobs WHERE status = 'running'") >= 1
     _check_consistent(url)
-    proc, out = _start(["resume", "tiny", "--workspace", str(ws)], tmp_path, "resume")
+    proc, out = _start(["resume", "tiny", "--workspace", str(tmp_path / "ws")], tmp_path, "resume")
     code, output = _finish(proc, out)
     assert code == 0, output
     _check_complete(url, tiny_run["ratios"], attempts_one=False)
