@@ -44,3 +44,17 @@ def test_table_from_report_folders(tmp_path: Path) -> None:
     assert (tmp_path / "beyond.csv").is_file() and (tmp_path / "beyond.png").is_file()
     text = (tmp_path / "report.md").read_text()
     assert "| CartPole | cc-disc | paired | 1.046 (1.020 – 1.092) | 14 |" in text
+
+
+def test_the_readme_tables_are_the_committed_folders() -> None:
+    """Every README table of "Beyond the thesis" is build.py's, from the committed folders."""
+    build = _build()
+    frame = pd.read_csv(ROOT / "results" / "beyond" / "beyond.csv")
+    # the committed CSV is the folders' (run: python results/beyond/build.py)
+    pd.testing.assert_frame_equal(frame, build.table(), check_dtype=False, rtol=1e-12)
+    tables = build.readme_tables(frame)
+    assert {n.split("-")[1] for n in tables} >= {"cartpole", "mountaincar"}
+    readme = (ROOT / "README.md").read_text()
+    for name, text in tables.items():
+        assert text in readme, f"README lacks the table of {name}: python results/beyond/build.py"
+        assert len(text.splitlines()) - 2 == (frame["experiment"] == name).sum()

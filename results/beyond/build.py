@@ -3,9 +3,10 @@
 ``python results/beyond/build.py`` reads the committed report folders beside this file
 (``beyond-<env>/``, ``beyond-<env>-embedding/``, ``beyond-<env>-alpha/`` and
 ``beyond-<env>-randomised/``, each as ``ccalib run`` wrote it) and
-writes ``beyond.csv``, ``report.md`` and ``beyond.png``/``.svg``. Nothing here reruns an
-experiment; every number comes from the folders' ``summary.csv``, ``ratios.csv``,
-``agents.csv`` and ``evaluations.csv``.
+writes ``beyond.csv``, ``report.md`` and ``beyond.png``/``.svg``, and prints the README's
+tables (:func:`readme_tables`; ``tests/test_beyond_table.py`` checks the README has them).
+Nothing here reruns an experiment; every number comes from the folders' ``summary.csv``,
+``ratios.csv``, ``agents.csv`` and ``evaluations.csv``.
 
 Rows of ``beyond.csv``, one per (env, method):
 
@@ -46,7 +47,7 @@ NOMINAL_RULE = "cc-disc-auto"  # the pre-declared nominal-only choice (docs: fal
 MAX_NOMINAL_COST = 0.01
 COLUMNS = ["env", "method", "comparison", "headline", "ci_lo", "ci_hi", "n_seeds",
            "p_improvement", "p_lo", "p_hi", "nominal_calibrated", "nominal_uncalibrated",
-           "nominal_cost"]  # fmt: skip
+           "nominal_cost", "experiment"]  # fmt: skip
 
 
 def _read(folder: Path, name: str) -> pd.DataFrame:
@@ -106,7 +107,7 @@ def unpaired_rows(randomised: Path, plain: Path, env: str) -> list[dict]:
 
 
 def _row(env, method, comparison, head, lo, hi, n, poi, nom_c, nom_u) -> dict:  # noqa: ANN001
-    return dict(zip(COLUMNS, [env, method, comparison, float(head), float(lo), float(hi), n,
+    return dict(zip(COLUMNS[:-1], [env, method, comparison, float(head), float(lo), float(hi), n,
                               *map(float, poi),
                               float(nom_c), float(nom_u),
                               float((nom_u - nom_c) / abs(nom_u))], strict=True))  # fmt: skip
@@ -122,24 +123,28 @@ def episodes(folder: Path) -> int:
 
 def table(root: Path = HERE) -> pd.DataFrame:
     rows: list[dict] = []
+
+    def add(folder: Path, found: list[dict]) -> None:
+        rows.extend({**r, "experiment": folder.name} for r in found)
+
     for short, env in ENVS.items():
         plain = root / f"beyond-{short}"
         if not (plain / "summary.csv").is_file():
             continue  # not run yet
-        rows += paired_rows(plain, env)
+        add(plain, paired_rows(plain, env))
         embedding = root / f"beyond-{short}-embedding"  # fewer episodes: its own rows
         if (embedding / "summary.csv").is_file():
             n = episodes(embedding)
-            rows += [{**r, "method": f"{r['method']} ({n} episodes)"}
-                     for r in paired_rows(embedding, env)]  # fmt: skip
+            add(embedding, [{**r, "method": f"{r['method']} ({n} episodes)"}
+                            for r in paired_rows(embedding, env)])  # fmt: skip
         alpha = root / f"beyond-{short}-alpha"  # a sweep of alpha, its labels say which
         if (alpha / "summary.csv").is_file():
-            rows += paired_rows(alpha, env)
+            add(alpha, paired_rows(alpha, env))
         randomised = root / f"beyond-{short}-randomised"
         if (randomised / "summary.csv").is_file():
-            rows += [{**r, "method": f"randomised: {r['method']} vs randomised"}
-                     for r in paired_rows(randomised, env)]  # fmt: skip
-            rows += unpaired_rows(randomised, plain, env)
+            add(randomised, [{**r, "method": f"randomised: {r['method']} vs randomised"}
+                             for r in paired_rows(randomised, env)])  # fmt: skip
+            add(randomised, unpaired_rows(randomised, plain, env))
     return pd.DataFrame(rows, columns=COLUMNS)
 
 
@@ -209,6 +214,84 @@ def draw(frame: pd.DataFrame, stem: Path) -> None:
     plt.close(plots.save(fig, [stem.with_suffix(".png"), stem.with_suffix(".svg")], tight=False))
 
 
+LABELS = {  # method label -> its name in the README's tables, in the tables' order
+    "cc-disc": "CC-DISC, thesis rule (`fallback: max`)",
+    "cc-disc-global": "CC-DISC, `fallback: global`",
+    "cc-disc-fb10": "CC-DISC, fallback 10",
+    "cc-disc-fb30": "CC-DISC, fallback 30",
+    "cc-disc-fb90": "CC-DISC, fallback 90",
+    "cc-disc-auto": "CC-DISC, `fallback: auto` (nominal-only)",
+    "cc-disc-tta": "CC-DISC, test-time adaptation",
+    "cc-disc-tree": "CC-DISC, tree",
+    "cc-disc-tree-auto": "CC-DISC, tree, `fallback: auto`",
+    "cc-disc-tree-tta": "CC-DISC, tree, test-time adaptation",
+    "cc-disc-a10": "CC-DISC, α 0.1",
+    "cc-disc-a20": "CC-DISC, α 0.2",
+    "cc-disc-a35": "CC-DISC, α 0.35",
+    "cc-disc-a20-auto": "CC-DISC, α 0.2, `fallback: auto`",
+    "cc-disc-tree-a20": "CC-DISC, tree, α 0.2",
+    "cc-nn": "CC-NN, thesis rule",
+    "cc-nn-auto": "CC-NN, `fallback: auto`",
+}
+EMBEDDING_LABELS = {"cc-nn": "CC-NN on states", "cc-nn-embedding": "CC-NN on embeddings",
+                    "cc-nn-embedding-auto": "CC-NN on embeddings, `fallback: auto`"}  # fmt: skip
+POLICIES = {"cc-disc": "CC-DISC", "cc-disc-auto": "CC-DISC, `auto`", "cc-nn": "CC-NN",
+            "cc-nn-auto": "CC-NN, `auto`"}  # fmt: skip
+
+
+def _cells(r: pd.Series) -> str:
+    return (f"{r['headline']:.3f} ({r['ci_lo']:.3f} – {r['ci_hi']:.3f}) | "
+            f"{r['p_improvement']:.2f} ({r['p_lo']:.2f} – {r['p_hi']:.2f}) | "
+            f"{r['nominal_calibrated']:.1f} | {100 * r['nominal_cost']:+.2f} % |")  # fmt: skip
+
+
+def _randomised(method: str) -> tuple[str, bool]:
+    """(calibration method or "" for none, whether against plain DQN) of a randomised
+    experiment's row, from :func:`table`'s method names."""
+    if method.startswith("randomised: "):
+        return method.removeprefix("randomised: ").removesuffix(" vs randomised"), False
+    return method.removeprefix("randomised").removeprefix(" + "), True
+
+
+def _randomised_lines(g: pd.DataFrame) -> list[str]:
+    """Rows against plain DQN first, then against the randomised agents; :data:`POLICIES`
+    order within each, the uncalibrated agents first."""
+    rank = {m: i for i, m in enumerate(["", *POLICIES])}
+
+    def order(i: int) -> tuple[bool, int]:
+        inner, plain = _randomised(g["method"].iloc[i])
+        return not plain, rank.get(inner, len(rank))
+
+    lines = []
+    for i in sorted(range(len(g)), key=order):
+        inner, plain = _randomised(g["method"].iloc[i])
+        policy = "randomised DQN" + (f" + {POLICIES.get(inner, inner)}" if inner else "")
+        vs = "plain DQN" if plain else "randomised DQN"
+        lines.append(f"| {policy} | {vs} | {_cells(g.iloc[i])}")
+    return lines
+
+
+def readme_tables(frame: pd.DataFrame) -> dict[str, str]:
+    """The README's tables, one per experiment folder (``frame``: :func:`table`'s rows):
+    method | headline | P(improvement) | nominal return | nominal cost, rows in
+    :data:`LABELS` order (randomised experiments: policy | vs | ...)."""
+    head = "| headline (95 % CI) | P(improvement) | nominal return | nominal cost |"
+    tables = {}
+    for name, g in frame.groupby("experiment", sort=False):
+        if str(name).endswith("-randomised"):
+            lines = [f"| policy | vs {head}", "|---|---|---|---|---|---|", *_randomised_lines(g)]
+        else:
+            labels = EMBEDDING_LABELS if str(name).endswith("-embedding") else LABELS
+            base = g["method"].str.replace(r" \(\d+ episodes\)$", "", regex=True)
+            rank = {m: i for i, m in enumerate(labels)}
+            lines = [f"| method {head}", "|---|---|---|---|---|"]
+            for i in sorted(range(len(g)), key=lambda i: rank.get(base.iloc[i], len(rank))):
+                label = labels.get(base.iloc[i], base.iloc[i])
+                lines.append(f"| {label} | {_cells(g.iloc[i])}")
+        tables[str(name)] = "\n".join(lines)
+    return tables
+
+
 INTRO = """# Beyond the thesis: which post-hoc mechanism makes a DQN more robust
 
 Written by `python results/beyond/build.py` from the report folders beside it (specs in
@@ -233,4 +316,7 @@ def main(root: Path = HERE) -> pd.DataFrame:
 if __name__ == "__main__":
     import sys
 
-    print(markdown(main(Path(sys.argv[1]) if len(sys.argv) > 1 else HERE)))
+    frame = main(Path(sys.argv[1]) if len(sys.argv) > 1 else HERE)
+    print(markdown(frame))
+    for name, text in readme_tables(frame).items():  # the README's tables, as it shows them
+        print(f"README table of {name}:\n\n{text}\n")
