@@ -52,6 +52,11 @@ class Entry:
         kept = [m for m in methods if m.get("label", m["name"]) == m["name"]]
         return {**spec, "calibration": {**spec["calibration"], "methods": kept}}
 
+    @property
+    def chain(self) -> str:
+        """The name its steps share before ``-<step>``, e.g. ``ledger-cartpole-cc-disc``."""
+        return f"ledger-{self.short}-{self.method}"
+
 
 LEDGER: tuple[Entry, ...] = (
     Entry("CartPole-v1", "cc-disc", "cartpole-dqn.yaml", (1.696, 1.295, 3.501), "cartpole"),
@@ -118,7 +123,7 @@ def _only(spec: dict[str, Any], method: str) -> dict[str, Any]:
 
 
 def _named(spec: dict[str, Any], entry: Entry, index: int) -> dict[str, Any]:
-    return {**spec, "name": f"ledger-{entry.short}-{entry.method}-{index:02d}"}
+    return {**spec, "name": f"{entry.chain}-{index:02d}"}
 
 
 def write_specs(out: Path = SPECS) -> list[Path]:
@@ -211,7 +216,7 @@ def draw(frame: pd.DataFrame, path: Path) -> list[Path]:
 
 def markdown(frame: pd.DataFrame) -> dict[str, str]:
     """The README's step table of each published number (``frame``: :func:`collect`'s rows),
-    keyed by the chain's name, e.g. ``ledger-lunarlander-k25-cc-nn`` (its steps' prefix)."""
+    keyed by :attr:`Entry.chain` (its steps' names without ``-<step>``)."""
     chains = frame["experiment"].str.rsplit("-", n=1).str[0]
     tables = {}
     for chain, g in frame.groupby(chains, sort=False):

@@ -245,29 +245,25 @@ def _cells(r: pd.Series) -> str:
             f"{r['nominal_calibrated']:.1f} | {100 * r['nominal_cost']:+.2f} % |")  # fmt: skip
 
 
-def _randomised(method: str) -> tuple[str, bool]:
-    """(calibration method or "" for none, whether against plain DQN) of a randomised
-    experiment's row, from :func:`table`'s method names."""
-    if method.startswith("randomised: "):
-        return method.removeprefix("randomised: ").removesuffix(" vs randomised"), False
-    return method.removeprefix("randomised").removeprefix(" + "), True
+def _ranked(g: pd.DataFrame, names: pd.Series, order: list[str]) -> pd.DataFrame:
+    """``g``'s rows sorted stably by the place of ``names`` (one per row) in ``order``."""
+    rank = names.map({m: i for i, m in enumerate(order)}).fillna(len(order))
+    return g.assign(_rank=rank.to_numpy()).sort_values("_rank", kind="stable")
 
 
 def _randomised_lines(g: pd.DataFrame) -> list[str]:
-    """Rows against plain DQN first, then against the randomised agents; :data:`POLICIES`
-    order within each, the uncalibrated agents first."""
-    rank = {m: i for i, m in enumerate(["", *POLICIES])}
-
-    def order(i: int) -> tuple[bool, int]:
-        inner, plain = _randomised(g["method"].iloc[i])
-        return not plain, rank.get(inner, len(rank))
-
+    """Rows against plain DQN (unpaired) first, then against the randomised agents (paired);
+    :data:`POLICIES` order within each, the uncalibrated agents first."""
+    # table()'s names: "randomised", "randomised + M" (unpaired), "randomised: M vs randomised"
+    inner = g["method"].str.replace(r"^randomised(: | \+ )?| vs randomised$", "", regex=True)
+    g = _ranked(g.assign(_inner=inner), inner, ["", *POLICIES])
+    g = g.sort_values("comparison", key=lambda c: c != "unpaired", kind="stable")
     lines = []
-    for i in sorted(range(len(g)), key=order):
-        inner, plain = _randomised(g["method"].iloc[i])
-        policy = "randomised DQN" + (f" + {POLICIES.get(inner, inner)}" if inner else "")
-        vs = "plain DQN" if plain else "randomised DQN"
-        lines.append(f"| {policy} | {vs} | {_cells(g.iloc[i])}")
+    for _, r in g.iterrows():
+        policy = "randomised DQN" + (f" + {POLICIES.get(r['_inner'], r['_inner'])}"
+                                     if r["_inner"] else "")  # fmt: skip
+        vs = "plain DQN" if r["comparison"] == "unpaired" else "randomised DQN"
+        lines.append(f"| {policy} | {vs} | {_cells(r)}")
     return lines
 
 
@@ -283,11 +279,9 @@ def readme_tables(frame: pd.DataFrame) -> dict[str, str]:
         else:
             labels = EMBEDDING_LABELS if str(name).endswith("-embedding") else LABELS
             base = g["method"].str.replace(r" \(\d+ episodes\)$", "", regex=True)
-            rank = {m: i for i, m in enumerate(labels)}
             lines = [f"| method {head}", "|---|---|---|---|---|"]
-            for i in sorted(range(len(g)), key=lambda i: rank.get(base.iloc[i], len(rank))):
-                label = labels.get(base.iloc[i], base.iloc[i])
-                lines.append(f"| {label} | {_cells(g.iloc[i])}")
+            for _, r in _ranked(g.assign(_base=base), base, list(labels)).iterrows():
+                lines.append(f"| {labels.get(r['_base'], r['_base'])} | {_cells(r)}")
         tables[str(name)] = "\n".join(lines)
     return tables
 

@@ -268,7 +268,7 @@ def test_the_readme_ledger_tables_are_drawn_from_the_committed_csv() -> None:
     readme = (root / "README.md").read_text()
     # one table per chain with a finished step, each step once, as the CSV has them
     assert set(tables) == {e.rsplit("-", 1)[0] for e in frame["experiment"]}
-    assert set(tables) <= {f"ledger-{e.short}-{e.method}" for e in LEDGER}
+    assert set(tables) <= {e.chain for e in LEDGER}
     for chain, table in tables.items():
         assert table in readme, f"run: python -m service.ledger table, for {chain}"
         rows = table.splitlines()[2:]
