@@ -28,7 +28,7 @@ from threadpoolctl import threadpool_limits
 
 from ccalib.calibration import CCNN, CCDisc, Transitions
 from ccalib.calibration.ccnn import EMBEDDING_INDEX
-from ccalib.calibration.knn import DEFAULT_INDEX, INDEXES
+from ccalib.calibration.knn import DEFAULT_INDEX, INDEXES, ActionGroupedCKDTree, ScipyCKDTree
 
 ENVS = {  # env id -> (obs_dim, n_actions), checked against the env below
     "CartPole-v1": (4, 2),
@@ -219,6 +219,66 @@ def embedding_index_table(data, envs: tuple[str, ...], reps: int) -> list[str]:
     return rows
 
 
+def action_feature_workloads(data) -> list[tuple[str, Transitions, Callable, np.ndarray]]:
+    """(label, calibration transitions, Q-function, (64, obs_dim) query states) of the
+    action-as-feature table: every env with the random policy, and the trained benchmark
+    agents (``benchmarks.agents``) on states they visit, where neighbourhoods span actions."""
+    from benchmarks.agents import trained_agent
+    from ccalib.calibration import collect_transitions
+
+    out = [
+        (f"{e}, random policy", t, q, probe_states(t, seed=4, n=64))
+        for e, (t, q, _, _) in data.items()
+    ]
+    for env_id in ("CartPole-v1", "LunarLander-v3"):
+        q_fn = trained_agent(env_id).q_fn()
+        t = collect_transitions(q_fn, env_id, 10_000, seed=0)
+        probes = collect_transitions(q_fn, env_id, 64, seed=1).obs
+        out.append((f"{env_id}, trained DQN", t, q_fn, probes))
+    return out
+
+
+def action_feature_table(workloads, reps: int) -> list[str]:
+    """CC-NN's action-as-feature search (the thesis code's geometry, ledger step 0 settings:
+    k 25, cut-off quantile 0.99): one state tree per action (ccalib) against the joint
+    [state, action] tree queried once per action (the naive baseline), on batches of 64
+    states (the evaluation pool), every action; thread-CPU medians, same run."""
+    rows = [
+        "| workload | joint tree µs / batch | per-action trees µs / batch | speed-up | "
+        "same neighbours and distances |",
+        "|---|---|---|---|---|",
+    ]
+    for label, t, q_fn, probes in workloads:
+        nn = CCNN(alpha=0.1, k=25, max_distance_quantile=0.99, action_as_feature=True)
+        nn.fit(t, q_fn, 0.99)
+        coords = (np.arange(nn.n_actions) - nn.action_mean_) / nn.action_std_
+        joint = ScipyCKDTree(np.column_stack([nn.points_, coords[nn.point_actions_]]))
+        grouped = ActionGroupedCKDTree(nn.points_, nn.point_actions_, coords)
+        z = (probes - nn.mean_) / nn.std_
+        radius = float(nn.cutoffs_[0])
+
+        def joint_search(z=z, joint=joint, coords=coords, radius=radius):
+            return [
+                joint.query_within(np.column_stack([z, np.full(len(z), c)]), 25, radius)
+                for c in coords
+            ]
+
+        m = interleaved_medians(
+            {
+                "joint": joint_search,
+                "grouped": lambda g=grouped, z=z, r=radius: g.query_within(z, 25, r),
+            },
+            reps,
+        )
+        want = np.stack([d for d, _ in joint_search()], axis=1)
+        same = np.array_equal(np.sort(grouped.query_within(z, 25, radius)[0], axis=2), want)
+        rows.append(
+            f"| {label} | {m['joint'] * 1e6:.0f} | {m['grouped'] * 1e6:.0f} | "
+            f"{m['joint'] / m['grouped']:.2f}× | {'yes' if same else 'NO'} |"
+        )
+    return rows
+
+
 def memory_table(data) -> list[str]:
     rows = [
         "| env | bins | visited cells | calibrated | CC-DISC bytes | dense cells | dense float64 bytes |",
@@ -293,6 +353,16 @@ def run(quick: bool) -> None:
     lines += embedding_index_table(
         data, ("CartPole-v1",) if quick else tuple(data), max(3, reps // 5)
     )
+    lines += [
+        "",
+        "## CC-NN with the action as a feature (the thesis code's geometry)",
+        "",
+        "k 25, cut-off quantile 0.99 (ledger step 0), batches of 64 states, all actions. "
+        "Baseline: the joint [state, action] cKDTree, one query per action; ccalib: one state "
+        "tree per action, one query per tree for every action (`ActionGroupedCKDTree`).",
+        "",
+    ]
+    lines += action_feature_table(action_feature_workloads(data), reps)
     lines += ["", "## CC-DISC memory (grows with visited cells, not bins^dims)", ""]
     lines += memory_table(data)
     text = "\n".join(lines) + "\n"

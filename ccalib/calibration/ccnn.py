@@ -53,7 +53,13 @@ from ccalib.calibration.embedding import (
     layers_to_arrays,
 )
 from ccalib.calibration.fallback import auto_meta, check_auto_options, check_fallback, rule_value
-from ccalib.calibration.knn import KNNIndex, make_index, query_excluding_self
+from ccalib.calibration.knn import (
+    ActionGroupedCKDTree,
+    KNNIndex,
+    make_index,
+    query_excluding_self,
+    resolve_index,
+)
 from ccalib.calibration.scores import winsorise as winsorised
 
 EMBEDDING_INDEX = "faiss"
@@ -213,6 +219,7 @@ class CCNN(BaseCalibrator):
                 f"k={self.k} needs at least k + 1 = {self.k + 1} points for some action, but "
                 f"no action has that many ({sizes}); lower k or collect more transitions"
             )
+        self._grouped = self._grouped_search()
         self.n_point_sets_ = int(sum(p.size for p in point_offsets))
         self.point_offsets_ = np.concatenate(point_offsets)
         if self.fallback == "max_score":  # ccnn.py#L163: fallback_value = scores.max()
@@ -223,6 +230,17 @@ class CCNN(BaseCalibrator):
         self.fallback_base_ = self.fallback_  # the "max" rule's value under "auto"
         if self.fallback_auto_ is not None:  # restored: the selected value
             self.fallback_ = float(self.fallback_auto_["chosen"])
+
+    def _grouped_search(self) -> ActionGroupedCKDTree | None:
+        """With the action as a feature and cKDTree: the same neighbours from one state tree
+        per action, one query per action value for all actions' queries (2.4x fewer CPU
+        seconds on LunarLander's 10,000 points, benchmarks/results/calibration.md); the fit's
+        self-queries above keep the joint tree."""
+        if not self.action_as_feature or resolve_index(self._index_kind()) != "ckdtree":
+            return None
+        values = np.arange(self.n_actions, dtype=np.float64)
+        coords = (values - self.action_mean_) / self.action_std_  # as _features computes them
+        return ActionGroupedCKDTree(self.points_, self.point_actions_, coords)
 
     def calibrated_offsets(self) -> np.ndarray:
         """(M,) per-point offsets of the points in an index (the fallback candidates' base)."""
@@ -243,13 +261,18 @@ class CCNN(BaseCalibrator):
         b = z.shape[0]
         out = np.full((b, self.n_actions), self.fallback_)
         mask = np.ones((b, self.n_actions), dtype=bool)
+        grouped = None
+        if self._grouped is not None and b > 0:  # every action's neighbours at once
+            grouped = self._grouped.query_within(z, self.k, self.cutoffs_[0])
         for a in range(self.n_actions):
             g = 0 if self.action_as_feature else a
             index = self._indexes[g]
             if index is None or b == 0:
                 continue
-            # a search bounded by the cut-off: a neighbour beyond it means the fallback anyway
-            dist, idx = index.query_within(self._features(z, a), self.k, self.cutoffs_[g])
+            if grouped is not None:
+                dist, idx = grouped[0][:, a], grouped[1][:, a]
+            else:  # a search bounded by the cut-off: beyond it means the fallback anyway
+                dist, idx = index.query_within(self._features(z, a), self.k, self.cutoffs_[g])
             far = dist.max(axis=1) > self.cutoffs_[g]  # inf (beyond the cut-off) is far too
             if (~far).any():
                 scores = self._group_scores[g][idx[~far]]
