@@ -233,9 +233,9 @@ class CCNN(BaseCalibrator):
 
     def _grouped_search(self) -> ActionGroupedCKDTree | None:
         """With the action as a feature and cKDTree: the same neighbours from one state tree
-        per action, one query per action value for all actions' queries (2.4x fewer CPU
-        seconds on LunarLander's 10,000 points, benchmarks/results/calibration.md); the fit's
-        self-queries above keep the joint tree."""
+        per action, one query per tree for all actions' queries (1.39x on a trained
+        LunarLander DQN's states, benchmarks/results/calibration.md); the fit's self-queries
+        above keep the joint tree."""
         if not self.action_as_feature or resolve_index(self._index_kind()) != "ckdtree":
             return None
         values = np.arange(self.n_actions, dtype=np.float64)
