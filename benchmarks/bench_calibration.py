@@ -251,7 +251,7 @@ def action_feature_table(workloads, reps: int) -> list[str]:
     for label, t, q_fn, probes in workloads:
         nn = CCNN(alpha=0.1, k=25, max_distance_quantile=0.99, action_as_feature=True)
         nn.fit(t, q_fn, 0.99)
-        coords = (np.arange(nn.n_actions) - nn.action_mean_) / nn.action_std_
+        coords = nn.action_coords()
         joint = ScipyCKDTree(np.column_stack([nn.points_, coords[nn.point_actions_]]))
         grouped = ActionGroupedCKDTree(nn.points_, nn.point_actions_, coords)
         z = (probes - nn.mean_) / nn.std_

@@ -238,9 +238,11 @@ class CCNN(BaseCalibrator):
         above keep the joint tree."""
         if not self.action_as_feature or resolve_index(self._index_kind()) != "ckdtree":
             return None
-        values = np.arange(self.n_actions, dtype=np.float64)
-        coords = (values - self.action_mean_) / self.action_std_  # as _features computes them
-        return ActionGroupedCKDTree(self.points_, self.point_actions_, coords)
+        return ActionGroupedCKDTree(self.points_, self.point_actions_, self.action_coords())
+
+    def action_coords(self) -> np.ndarray:
+        """(n_actions,) each action's standardised coordinate under ``action_as_feature``."""
+        return self._features(np.zeros((self.n_actions, 0)), np.arange(self.n_actions))[:, -1]
 
     def calibrated_offsets(self) -> np.ndarray:
         """(M,) per-point offsets of the points in an index (the fallback candidates' base)."""

@@ -93,11 +93,17 @@ class ScipyCKDTree:
         """Like :meth:`query`, searching only within ``radius`` (inclusive): a neighbour
         beyond it comes back as distance inf (index n). The tree prunes the search there, so
         queries far from the data (most of them under a distribution shift) are cheap."""
-        bound = np.nextafter(radius, np.inf) if np.isfinite(radius) else np.inf
+        bound = inclusive_bound(radius)
         dist, idx = self.tree.query(q, k=k, workers=1, distance_upper_bound=bound)
         if k == 1:  # scipy drops the neighbour axis for k = 1
             dist, idx = dist[:, None], idx[:, None]
         return dist, idx.astype(np.int64)
+
+
+def inclusive_bound(radius: float) -> float:
+    """cKDTree's ``distance_upper_bound`` that keeps a neighbour at exactly ``radius``
+    (scipy's bound is strict)."""
+    return float(np.nextafter(radius, np.inf)) if np.isfinite(radius) else np.inf
 
 
 def ckdtree_sqdist(diff: np.ndarray) -> np.ndarray:
@@ -143,13 +149,14 @@ class ActionGroupedCKDTree:
         # cKDTree's joint sum is the state sum + the action term unless the action dimension
         # starts a new block of four (state dims 3, 7, ...): then it is summed afresh
         self.prefix = self.states.shape[1] % 4 != 3
+        self.action_terms = (self.coords[:, None] - self.coords[None, :]) ** 2  # (A, A)
 
     def query_within(self, z: np.ndarray, k: int, radius: float) -> tuple[np.ndarray, np.ndarray]:
         """(B, d) states, k, radius -> (B, n_actions, k) distances, inf beyond ``radius``
         (ascending not guaranteed), and row numbers (``n`` there) of every (state, action)
         query: :meth:`ScipyCKDTree.query_within` of ``[z, coords[a]]``, for every a."""
         b, n_actions = z.shape[0], self.coords.size
-        bound = np.nextafter(radius, np.inf) if np.isfinite(radius) else np.inf
+        bound = inclusive_bound(radius)
         bound_sq = bound * bound  # cKDTree keeps a point at squared distance < bound**2
         # the state sum is at most the joint one when it is its prefix; else leave a margin
         state_bound = bound if self.prefix or not np.isfinite(bound) else bound * (1 + 1e-9)
@@ -163,7 +170,7 @@ class ActionGroupedCKDTree:
             found[g] = d, np.where(i < rows.size, rows[np.minimum(i, rows.size - 1)], self.n)
         dist = np.full((b, n_actions, k), np.inf)
         idx = np.full((b, n_actions, k), self.n, dtype=np.int64)
-        term = (self.coords[:, None] - self.coords[None, :]) ** 2  # (A, G) action terms
+        term = self.action_terms
         for a in range(n_actions):
             groups = [g for g in found if term[a, g] < bound_sq]  # the others are too far
             need = np.ones(b, dtype=bool)  # rows whose neighbours may span action values
