@@ -11,9 +11,12 @@ import pytest
 
 import ccalib.calibration.fallback_auto as auto
 from ccalib.calibration import CCNN, CCDisc, collect_transitions
+from ccalib.calibration.adaptive import AdaptiveCCDisc
+from ccalib.calibration.checks import ParamError
 from ccalib.calibration.fallback import auto_candidates
 from ccalib.calibration.registry import calibrator_from_files, calibrator_to_files
 from ccalib.envs import SHIFTS
+from ccalib.evaluation import evaluate_q_policies
 
 ENV = "CartPole-v1"
 NOMINAL = SHIFTS[ENV]
@@ -128,3 +131,87 @@ def test_calibrate_job_selects_on_nominal_episodes(recorded: list) -> None:
     chosen = out["summary"]["fallback_auto"]["chosen"]
     assert out["summary"]["fallback"] == chosen
     assert calibrator_from_files(out["files"]).fallback_ == chosen
+
+
+# ---------------------------------------------------------------- fallback_unmet: abstain
+GOOD_W = np.array([[0.0, 0.0], [0.0, 0.0], [-10.0, 10.0], [-1.0, 1.0]])
+UNMET = {"cc-disc": lambda **kw: CCDisc(bins=3, min_calib=5, **kw),
+         "cc-nn": lambda **kw: CCNN(k=10, **kw),
+         "adaptive": lambda **kw: AdaptiveCCDisc(bins=3, min_calib=5, **kw)}  # fmt: skip
+
+
+def good_q(obs: np.ndarray) -> np.ndarray:
+    """(B, 4) -> (B, 2): push towards the pole's lean and its fall; balances for 500 steps."""
+    return np.asarray(obs, dtype=np.float64) @ GOOD_W + 10.0
+
+
+@pytest.fixture(scope="module")
+def random_transitions() -> Any:
+    """Transitions of a uniformly random (seeded) policy scored by ``good_q``: offsets on
+    both actions, and with them every candidate fallback drops the pole before 500 steps."""
+    rng = np.random.default_rng(0)
+    return collect_transitions(lambda o: rng.integers(0, 2, size=len(o)), ENV, 2000, seed=0)
+
+
+def _select_with(cal: Any, t: Any, q: Any) -> dict[str, Any]:
+    cal.fit(t, q, 0.99)
+    return auto.select_fallback(cal, q, ENV, NOMINAL.param, NOMINAL.nominal, seed=4_000_037)
+
+
+@pytest.mark.parametrize("method", UNMET)
+def test_abstain_when_no_candidate_keeps_the_nominal_return(
+    method: str, random_transitions: Any
+) -> None:
+    """No candidate within tolerance: "best" keeps the best one, "abstain" the same search
+    with zero offsets, whose greedy policy is the uncalibrated one (the same returns on the
+    same episodes, shifted ones included), also after a round trip through its files."""
+    kw: dict[str, Any] = {"fallback": "auto", "fallback_episodes": 4, "fallback_tolerance": 0.0}
+    best, abstain = UNMET[method](**kw), UNMET[method](fallback_unmet="abstain", **kw)
+    got_best = _select_with(best, random_transitions, good_q)
+    got = _select_with(abstain, random_transitions, good_q)
+    assert not got["within_tolerance"] and got["abstained"]  # the case this test is about
+    assert max(got["mean_returns"]) < got["uncalibrated_return"] == 500.0
+    assert "abstained" not in got_best  # a default record is what it always was
+    assert {k: v for k, v in got.items() if k != "abstained"} == got_best
+    summary = abstain.summary()
+    assert summary["fallback_unmet"] == "abstain" and summary["fallback_auto"] == got
+    assert "fallback_unmet" not in best.summary()
+
+    obs = random_transitions.obs[:64]
+    offsets, mask = abstain.offsets_with_fallback(obs)
+    assert offsets.shape == mask.shape == (64, 2) and not offsets.any() and not mask.any()
+    assert best.offsets(obs).any()
+    res = evaluate_q_policies(good_q, {"none": None, "abstain": abstain, "best": best}, ENV,
+                              "length", [0.5, 1.5], 3, 11)  # fmt: skip
+    np.testing.assert_array_equal(res["abstain"].returns, res["none"].returns)
+    assert not np.array_equal(res["best"].returns, res["none"].returns)
+    back = calibrator_from_files(calibrator_to_files(abstain))
+    assert back.fallback_unmet == "abstain" and back.summary()["fallback_auto"] == got
+    assert not back.offsets(obs).any()
+    if method == "adaptive":
+        state = abstain.start(2)
+        online, fell_back = abstain.online_offsets(state, obs, np.zeros(64, dtype=np.int64))
+        assert not online.any() and not fell_back.any()
+
+
+@pytest.mark.parametrize("method", ["cc-disc", "cc-nn"])
+def test_abstain_changes_nothing_when_a_candidate_is_within(method: str, transitions: Any) -> None:
+    kw: dict[str, Any] = {"fallback": "auto", "fallback_episodes": 3}
+    best = UNMET[method](**kw)
+    abstain = UNMET[method](fallback_unmet="abstain", **kw)
+    got_best, got = _select_with(best, transitions, q_fn), _select_with(abstain, transitions, q_fn)
+    assert got["within_tolerance"] and got["abstained"] is False
+    assert got["chosen"] == got_best["chosen"]
+    obs = transitions.obs[:50]
+    np.testing.assert_array_equal(abstain.offsets(obs), best.offsets(obs))
+
+
+def test_fallback_unmet_is_checked() -> None:
+    with pytest.raises(ParamError, match="fallback_unmet must be one of") as bad:
+        CCNN(fallback="auto", fallback_unmet="never")
+    assert bad.value.param == "fallback_unmet"
+    for rule in ("max", "global", 3.0):  # abstaining is a choice of "auto" only
+        with pytest.raises(ParamError, match="applies only with fallback='auto'") as info:
+            CCDisc(fallback=rule, fallback_unmet="abstain")
+        assert info.value.params == ("fallback_unmet", "fallback")
+    assert CCDisc(fallback=3.0, fallback_unmet="best").fallback_unmet == "best"

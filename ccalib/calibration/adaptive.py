@@ -13,6 +13,7 @@ import numpy as np
 
 from ccalib.calibration.ccdisc import CCDisc
 from ccalib.calibration.checks import ParamError, check_float, check_int
+from ccalib.calibration.fallback import abstained_offsets, abstains
 
 
 @dataclass
@@ -81,6 +82,8 @@ class AdaptiveCCDisc(CCDisc):
         assert isinstance(state, OnlineState)
         codes = self.state_codes(obs)[:, 0]
         gr = self._groups(state, groups, codes.size)
+        if abstains(self.fallback_auto_):  # fallback_unmet="abstain" found no safe fallback
+            return abstained_offsets(codes.size, self.n_actions)
         keys = codes[:, None] * self.n_actions + np.arange(self.n_actions)  # (B, A)
         pos = np.minimum(np.searchsorted(state.keys, keys), max(state.keys.size - 1, 0))
         hit = state.keys[pos] == keys if state.keys.size else np.zeros(keys.shape, bool)

@@ -37,6 +37,7 @@ from ccalib.calibration.choices import (
     TREE_CRITERIA,
     DiscFallback,
     DiscretiserKind,
+    FallbackUnmet,
     GridBounds,
     QuantileMode,
     ScoreKind,
@@ -56,6 +57,8 @@ from ccalib.calibration.discretise import (
     UniformGrid,
 )
 from ccalib.calibration.fallback import (
+    abstained_offsets,
+    abstains,
     auto_meta,
     check_auto_options,
     check_fallback,
@@ -88,7 +91,8 @@ class CCDisc(BaseCalibrator):
 
     ``fallback`` (docs/semantics.md#fallback-rules): "max" (default), "global", a finite
     number, or "auto" (chosen by :func:`~ccalib.calibration.fallback_auto.select_fallback`
-    on ``fallback_episodes`` >= 1 nominal episodes, within ``fallback_tolerance`` >= 0);
+    on ``fallback_episodes`` >= 1 nominal episodes, within ``fallback_tolerance`` >= 0;
+    ``fallback_unmet`` "abstain": zero offsets when no candidate is within it);
     ``fallback_floor_zero`` floors whichever value the rule gives at 0.
     """
 
@@ -119,6 +123,7 @@ class CCDisc(BaseCalibrator):
         fallback: DiscFallback | float = "max",
         fallback_tolerance: float = 0.01,
         fallback_episodes: int = 100,
+        fallback_unmet: FallbackUnmet = "best",
     ) -> None:
         self.alpha = check_alpha(alpha)
         self.bins = check_int("bins", bins, 1, MAX_BINS)
@@ -146,8 +151,8 @@ class CCDisc(BaseCalibrator):
         self.fallback_floor_zero = check_bool("fallback_floor_zero", fallback_floor_zero)
         self.drop_last_transition = check_bool("drop_last_transition", drop_last_transition)
         self.fallback = check_fallback(fallback, DISC_FALLBACKS)
-        self.fallback_tolerance, self.fallback_episodes = check_auto_options(
-            fallback_tolerance, fallback_episodes
+        self.fallback_tolerance, self.fallback_episodes, self.fallback_unmet = check_auto_options(
+            self.fallback, fallback_tolerance, fallback_episodes, fallback_unmet
         )
         self.fallback_auto_: dict[str, Any] | None = None
         self.bound_obs_: np.ndarray | None = None
@@ -320,6 +325,8 @@ class CCDisc(BaseCalibrator):
         """
         self._check_fitted()
         codes = self._disc.state_codes(obs)  # (B, T); validates the shape of obs
+        if abstains(self.fallback_auto_):
+            return abstained_offsets(codes.shape[0], self.n_actions)
         rows = self._lookup_rows(codes.T)  # (T, B): reductions over tilings run on slabs
         if rows.shape[0] == 1:  # one tiling: the hot path
             return np.take(self._lookup_values, rows[0], 0), np.take(self._lookup_miss, rows[0], 0)
@@ -364,6 +371,8 @@ class CCDisc(BaseCalibrator):
             out["fallback_rule"] = self.fallback
         if self.fallback == "auto":
             out["fallback_auto"] = self.fallback_auto_
+        if self.fallback_unmet != "best":
+            out["fallback_unmet"] = self.fallback_unmet
         return out
 
     def memory_bytes(self) -> int:

@@ -36,6 +36,7 @@ from ccalib.calibration.choices import (
     SCORE_KINDS,
     SPARSE_ACTIONS,
     TARGET_KINDS,
+    FallbackUnmet,
     IndexChoice,
     NNFallback,
     NNFeatures,
@@ -52,7 +53,14 @@ from ccalib.calibration.embedding import (
     layers_from_arrays,
     layers_to_arrays,
 )
-from ccalib.calibration.fallback import auto_meta, check_auto_options, check_fallback, rule_value
+from ccalib.calibration.fallback import (
+    abstained_offsets,
+    abstains,
+    auto_meta,
+    check_auto_options,
+    check_fallback,
+    rule_value,
+)
 from ccalib.calibration.knn import (
     ActionGroupedCKDTree,
     KNNIndex,
@@ -90,7 +98,8 @@ class CCNN(BaseCalibrator):
     winsorising; the thesis code's), "global" (the clipped conformal quantile of all the
     (winsorised) scores at ``alpha``), a finite number, or "auto" (chosen by
     :func:`~ccalib.calibration.fallback_auto.select_fallback` on ``fallback_episodes`` >= 1
-    nominal episodes within ``fallback_tolerance`` >= 0; docs/semantics.md#fallback-rules).
+    nominal episodes within ``fallback_tolerance`` >= 0; ``fallback_unmet`` "abstain": zero
+    offsets when no candidate is within it; docs/semantics.md#fallback-rules).
     ``features``: "state" (default) or "embedding": the neighbours are searched among the
     activations of the Q-network's last hidden layer (thesis §6.2), whose weights
     :meth:`use_embedding` gives before ``fit`` (:func:`ccalib.agents.hidden_layers`).
@@ -112,6 +121,7 @@ class CCNN(BaseCalibrator):
         fallback: NNFallback | float = "max",
         fallback_tolerance: float = 0.01,
         fallback_episodes: int = 100,
+        fallback_unmet: FallbackUnmet = "best",
         features: NNFeatures = "state",
     ) -> None:
         self.alpha = check_alpha(alpha)
@@ -128,8 +138,8 @@ class CCNN(BaseCalibrator):
         self.sparse_actions = check_choice("sparse_actions", sparse_actions, SPARSE_ACTIONS)
         self.winsorise = check_float("winsorise", winsorise, ge=0.0, lt=0.5)
         self.fallback = check_fallback(fallback, NN_FALLBACKS)
-        self.fallback_tolerance, self.fallback_episodes = check_auto_options(
-            fallback_tolerance, fallback_episodes
+        self.fallback_tolerance, self.fallback_episodes, self.fallback_unmet = check_auto_options(
+            self.fallback, fallback_tolerance, fallback_episodes, fallback_unmet
         )
         self.fallback_auto_: dict[str, Any] | None = None
         self.features = check_choice("features", features, NN_FEATURES)
@@ -259,7 +269,10 @@ class CCNN(BaseCalibrator):
     def offsets_with_fallback(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(B, obs_dim) -> ((B, n_actions) offsets, (B, n_actions) bool fallback mask)."""
         self._check_fitted()
-        z = (self._states(check_obs(obs, self.obs_dim)) - self.mean_) / self.std_
+        x = check_obs(obs, self.obs_dim)
+        if abstains(self.fallback_auto_):
+            return abstained_offsets(x.shape[0], self.n_actions)
+        z = (self._states(x) - self.mean_) / self.std_
         b = z.shape[0]
         out = np.full((b, self.n_actions), self.fallback_)
         mask = np.ones((b, self.n_actions), dtype=bool)
@@ -314,6 +327,8 @@ class CCNN(BaseCalibrator):
             out["fallback_rule"] = self.fallback
         if self.fallback == "auto":
             out["fallback_auto"] = self.fallback_auto_
+        if self.fallback_unmet != "best":
+            out["fallback_unmet"] = self.fallback_unmet
         if self.features != "state":
             out["features"] = self.features
             out["feature_dim"] = int(self.mean_.size)

@@ -42,6 +42,11 @@ DiscFallback = Literal["max", "global", "auto"]
 """CC-DISC's fallback rule (or a number): the largest calibrated offset ("max"), the
 conformal quantile of all scores ("global") or chosen on nominal episodes ("auto";
 docs/semantics.md#fallback-rules)."""
+FallbackUnmet = Literal["best", "abstain"]
+"""What ``fallback: auto`` does when no candidate keeps the held-out nominal return within
+tolerance: keep the candidate with the best held-out return ("best"), or abstain (the
+calibrator's offsets become 0, so its policy is the uncalibrated one;
+docs/semantics.md#fallback-rules)."""
 GridBounds = Literal["calibration", "episodes"]
 """Where CC-DISC's grid takes its lo/hi from: the calibration states, or the states of
 separate greedy episodes (the thesis code's; docs/semantics.md#cc-disc-cells-and-fallback)."""
@@ -61,3 +66,4 @@ NN_FALLBACKS: tuple[NNFallback, ...] = get_args(NNFallback)
 NN_FEATURES: tuple[NNFeatures, ...] = get_args(NNFeatures)
 DISC_FALLBACKS: tuple[DiscFallback, ...] = get_args(DiscFallback)
 GRID_BOUNDS: tuple[GridBounds, ...] = get_args(GridBounds)
+FALLBACK_UNMET: tuple[FallbackUnmet, ...] = get_args(FallbackUnmet)

@@ -16,8 +16,8 @@ from typing import Any
 
 import numpy as np
 
-from ccalib.calibration.checks import ParamError, check_float, check_int
-from ccalib.calibration.choices import QuantileMode
+from ccalib.calibration.checks import ParamError, check_choice, check_float, check_int
+from ccalib.calibration.choices import FALLBACK_UNMET, FallbackUnmet, QuantileMode
 from ccalib.calibration.conformal import clipped_conformal_quantile
 
 AUTO_QUANTILES = (0.0, 0.25, 0.5, 0.75)
@@ -41,13 +41,35 @@ def check_fallback(value: object, names: tuple[str, ...]) -> str | float:
     )
 
 
-def check_auto_options(tolerance: object, episodes: object) -> tuple[float, int]:
-    """``fallback_tolerance`` >= 0 (a fraction of |uncalibrated mean return|) and
-    ``fallback_episodes`` >= 1."""
-    return (
+def check_auto_options(
+    rule: str | float, tolerance: object, episodes: object, unmet: object = "best"
+) -> tuple[float, int, FallbackUnmet]:
+    """``fallback_tolerance`` >= 0 (a fraction of |uncalibrated mean return|),
+    ``fallback_episodes`` >= 1 and ``fallback_unmet`` (one of :data:`FALLBACK_UNMET`;
+    "abstain" only with ``rule`` "auto", the one rule it changes)."""
+    out = (
         check_float("fallback_tolerance", tolerance, ge=0.0),
         check_int("fallback_episodes", episodes, 1),
+        check_choice("fallback_unmet", unmet, FALLBACK_UNMET),
     )
+    if out[2] != "best" and rule != "auto":
+        raise ParamError(
+            ("fallback_unmet", "fallback"),
+            f"fallback_unmet={out[2]!r} applies only with fallback='auto', got fallback={rule!r}",
+        )
+    return out
+
+
+def abstains(record: dict[str, Any] | None) -> bool:
+    """Whether an "auto" selection ``record`` made its calibrator abstain (``fallback_unmet:
+    abstain`` and no candidate within tolerance): its offsets are then 0 everywhere."""
+    return record is not None and bool(record.get("abstained", False))
+
+
+def abstained_offsets(n: int, n_actions: int) -> tuple[np.ndarray, np.ndarray]:
+    """What an abstaining calibrator gives for ``n`` states: ((n, n_actions) zero offsets,
+    (n, n_actions) False mask), so its greedy policy is the uncalibrated one."""
+    return np.zeros((n, n_actions)), np.zeros((n, n_actions), dtype=bool)
 
 
 def rule_value(

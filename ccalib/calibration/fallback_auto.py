@@ -7,7 +7,10 @@ against shifted environments): every candidate fallback of
 ``fallback_episodes`` greedy episodes at the nominal parameter value, from reset seeds of
 their own, and the largest whose mean return is at least the uncalibrated mean return minus
 ``fallback_tolerance`` times its magnitude is kept. Only the fallback is searched (alpha, the
-discretiser and the cut-offs stay as given).
+discretiser and the cut-offs stay as given). When no candidate is within tolerance,
+``fallback_unmet`` decides: "best" (the default) keeps the candidate with the best held-out
+return; "abstain" makes the calibrator abstain (zero offsets: the uncalibrated policy, the one
+policy known to keep the nominal return).
 """
 
 from __future__ import annotations
@@ -28,6 +31,7 @@ class AutoFallback(Calibrator, Protocol):
     fallback: str | float
     fallback_tolerance: float
     fallback_episodes: int
+    fallback_unmet: str
     fallback_base_: float
     """The "max" rule's value, set by fit (the candidates' base)."""
 
@@ -98,9 +102,11 @@ def select_fallback(
         cal.set_fallback(float(c))
         returns.append(_mean_return(q_fn, cal, *args))
     chosen, within = choose(candidates, np.asarray(returns), uncalibrated, tolerance)
-    record = {
+    record: dict[str, Any] = {
         "chosen": chosen,
         "within_tolerance": within,
+        # the key only under "abstain", so a default record is what it always was
+        **({"abstained": not within} if cal.fallback_unmet == "abstain" else {}),
         "candidates": candidates.tolist(),
         "mean_returns": returns,
         "uncalibrated_return": uncalibrated,

@@ -33,5 +33,14 @@ calibration:
     - {name: cc-nn, alpha: 0.1, k: 50, max_distance_quantile: 0.9}
     - {name: cc-nn, label: cc-nn-auto, options: {fallback: auto},
        alpha: 0.1, k: 50, max_distance_quantile: 0.9}
+    # `auto` that abstains (the uncalibrated policy) when no fallback keeps the held-out
+    # nominal return within 1 % (added after the runs above; same agents and episodes)
+    - {name: cc-disc, label: cc-disc-auto-abstain, options: {fallback: auto, fallback_unmet: abstain},
+       alpha: 0.01, bins: 6, quantiles: [0.1, 0.9], min_calib: 50, max_calib: 500}
+    - {name: cc-disc, label: cc-disc-tree-auto-abstain, discretiser: tree,
+       options: {max_depth: 6, min_samples_leaf: 50, fallback: auto, fallback_unmet: abstain},
+       alpha: 0.01, bins: 6, quantiles: [0.1, 0.9], min_calib: 50, max_calib: 500}
+    - {name: cc-nn, label: cc-nn-auto-abstain, options: {fallback: auto, fallback_unmet: abstain},
+       alpha: 0.1, k: 50, max_distance_quantile: 0.9}
 evaluation: {episodes: 250, shift: {param: length, values: thesis}}   # r_min 0 (B.3)
 report: {reps: 50000, level: 0.95, seed: 0}

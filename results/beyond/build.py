@@ -221,9 +221,11 @@ LABELS = {  # method label -> its name in the README's tables, in the tables' or
     "cc-disc-fb30": "CC-DISC, fallback 30",
     "cc-disc-fb90": "CC-DISC, fallback 90",
     "cc-disc-auto": "CC-DISC, `fallback: auto` (nominal-only)",
+    "cc-disc-auto-abstain": "CC-DISC, `auto`, abstaining when unmet",
     "cc-disc-tta": "CC-DISC, test-time adaptation",
     "cc-disc-tree": "CC-DISC, tree",
     "cc-disc-tree-auto": "CC-DISC, tree, `fallback: auto`",
+    "cc-disc-tree-auto-abstain": "CC-DISC, tree, `auto`, abstaining when unmet",
     "cc-disc-tree-tta": "CC-DISC, tree, test-time adaptation",
     "cc-disc-a10": "CC-DISC, α 0.1",
     "cc-disc-a20": "CC-DISC, α 0.2",
@@ -232,6 +234,7 @@ LABELS = {  # method label -> its name in the README's tables, in the tables' or
     "cc-disc-tree-a20": "CC-DISC, tree, α 0.2",
     "cc-nn": "CC-NN, thesis rule",
     "cc-nn-auto": "CC-NN, `fallback: auto`",
+    "cc-nn-auto-abstain": "CC-NN, `auto`, abstaining when unmet",
 }
 EMBEDDING_LABELS = {"cc-nn": "CC-NN on states", "cc-nn-embedding": "CC-NN on embeddings",
                     "cc-nn-embedding-auto": "CC-NN on embeddings, `fallback: auto`"}  # fmt: skip

@@ -114,13 +114,18 @@ def test_searchable_params_keep_the_old_kinds() -> None:
     assert "quantiles" not in searchable_params("cc-disc")  # a pair, not a scalar
 
 
+# a choice that is valid only beside another parameter's value (checked in its own tests)
+NEEDS = {("fallback_unmet", "abstain"): {"fallback": "auto"}}
+
+
 def test_literal_parameters_accept_exactly_their_choices() -> None:
     for name in METHOD_NAMES:
         for p, (_, annotation) in method_params(name).items():
             if typing.get_origin(annotation) is not typing.Literal:
                 continue
             for value in typing.get_args(annotation):
-                assert getattr(make_calibrator(name, {p: value}), p) == value
+                params = {**NEEDS.get((p, value), {}), p: value}
+                assert getattr(make_calibrator(name, params), p) == value
             with pytest.raises(ParamError) as info:
                 make_calibrator(name, {p: "bogus"})
             assert info.value.param == p and "'bogus'" in str(info.value)

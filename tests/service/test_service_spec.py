@@ -100,6 +100,16 @@ def test_spec_hash_is_canonical() -> None:
             "'fallback'",
         ),
         (_with("calibration.methods.1.k", 5000), "calibration", "larger than the calibration set"),
+        (
+            _with("calibration.methods.0.options", {"fallback_unmet": "abstain"}),
+            "calibration.methods.0",
+            "fallback_unmet='abstain' applies only with fallback='auto', got fallback='max'",
+        ),
+        (
+            _with("calibration.methods.1.options", {"fallback": "auto", "fallback_unmet": "no"}),
+            "calibration.methods.1.options.fallback_unmet",
+            "one of ('best', 'abstain'), got 'no'",
+        ),
         (_with("evaluation.shift.values", []), "evaluation.shift.values", "empty"),
         (_with("evaluation.shift.values", [0.5, -0.3]), "evaluation.shift.values", "-0.3"),
         (_with("evaluation.shift.param", "colour"), "evaluation.shift.param", "unknown parameter"),
