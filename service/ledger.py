@@ -182,9 +182,16 @@ def draw(frame: pd.DataFrame, path: Path) -> list[Path]:
 
     from ccalib import plots
 
-    groups = list(frame.groupby(["env", "method"], sort=False))
+    # one row per chain: a number with two chains (LunarLander's k 25 and k 50) gets two
+    chains = frame["experiment"].str.rsplit("-", n=1).str[0]
+    groups = list(frame.groupby(chains, sort=False))
+    shared = chains.groupby([frame["env"], frame["method"]]).transform("nunique") > 1
     fig, axes = plt.subplots(len(groups), 1, figsize=(9, 2.2 * max(len(groups), 1)), squeeze=False)
-    for ax, ((env, method), g) in zip(axes[:, 0], groups, strict=True):
+    for ax, (chain, g) in zip(axes[:, 0], groups, strict=True):
+        env, method = g["env"].iloc[0], g["method"].iloc[0]
+        title = f"{env} {method}"
+        if shared[g.index].any():
+            title += f" ({str(chain).removeprefix('ledger-')})"
         g = g.sort_values("step")
         x = range(len(g))
         err = [g["headline"] - g["ci_lo"], g["ci_hi"] - g["headline"]]
@@ -206,7 +213,7 @@ def draw(frame: pd.DataFrame, path: Path) -> list[Path]:
                 if hi > top:
                     ax.annotate(f"↑{hi:.1f}", (i, top), xytext=(3, -8),
                                 textcoords="offset points", ha="left", fontsize=6)  # fmt: skip
-        ax.set_title(f"{env} {method}", fontsize=9, loc="left")
+        ax.set_title(title, fontsize=9, loc="left")
         ax.set_ylabel("IQM ratio", fontsize=8)
     fig.tight_layout()
     out = [path.with_suffix(".png"), path.with_suffix(".svg")]

@@ -273,3 +273,35 @@ def test_the_readme_ledger_tables_are_drawn_from_the_committed_csv() -> None:
         assert table in readme, f"run: python -m service.ledger table, for {chain}"
         rows = table.splitlines()[2:]
         assert len(rows) == (frame["experiment"].str.startswith(chain + "-")).sum()
+
+
+def test_the_figure_draws_one_row_per_chain(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A published number with two chains (LunarLander's k 25 and k 50) gets a row each, named
+    by its chain; a number with one chain keeps its plain title."""
+    import matplotlib.pyplot as plt
+
+    from service.ledger import COLUMNS, draw
+
+    rows = []
+    for chain, env, head in (("ledger-lunarlander-k25-cc-nn", "LunarLander-v3", 1.36),
+                             ("ledger-lunarlander-k50-cc-nn", "LunarLander-v3", 1.42),
+                             ("ledger-acrobot-cc-nn", "Acrobot-v1", 0.99)):  # fmt: skip
+        for step in (0, 1):
+            rows.append({"env": env, "method": "cc-nn", "step": step, "change": f"c{step}",
+                         "headline": head, "ci_lo": head - 0.1, "ci_hi": head + 0.1,
+                         "n_seeds": 9, "published": 1.1, "published_lo": 0.9,
+                         "published_hi": 1.7, "experiment": f"{chain}-{step:02d}",
+                         "interval": "bootstrap"})  # fmt: skip
+    seen: list[list[str]] = []
+    real_close = plt.close
+
+    def titles(fig):  # noqa: ANN001, ANN202  (read the axes before the figure is closed)
+        seen.append([ax.get_title(loc="left") for ax in fig.axes])
+        return real_close(fig)
+
+    monkeypatch.setattr(plt, "close", titles)
+    draw(pd.DataFrame(rows, columns=COLUMNS), tmp_path / "ledger.png")
+    assert seen == [["LunarLander-v3 cc-nn (lunarlander-k25-cc-nn)",
+                     "LunarLander-v3 cc-nn (lunarlander-k50-cc-nn)", "Acrobot-v1 cc-nn"]]  # fmt: skip
