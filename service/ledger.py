@@ -171,6 +171,11 @@ def collect(store: Any, entries: tuple[Entry, ...] | list[Entry] = LEDGER) -> pd
     return pd.DataFrame(rows, columns=COLUMNS)
 
 
+def _chains(frame: pd.DataFrame) -> pd.Series:
+    """Each row's :attr:`Entry.chain`: its experiment's name without ``-<step>``."""
+    return frame["experiment"].str.rsplit("-", n=1).str[0]
+
+
 def draw(frame: pd.DataFrame, path: Path) -> list[Path]:
     """One row of bars per published number (``frame``: :func:`collect`'s rows): each step's
     headline with its interval, the published value as a line and its interval shaded.
@@ -183,7 +188,7 @@ def draw(frame: pd.DataFrame, path: Path) -> list[Path]:
     from ccalib import plots
 
     # one row per chain: a number with two chains (LunarLander's k 25 and k 50) gets two
-    chains = frame["experiment"].str.rsplit("-", n=1).str[0]
+    chains = _chains(frame)
     groups = list(frame.groupby(chains, sort=False))
     shared = chains.groupby([frame["env"], frame["method"]]).transform("nunique") > 1
     fig, axes = plt.subplots(len(groups), 1, figsize=(9, 2.2 * max(len(groups), 1)), squeeze=False)
@@ -224,9 +229,8 @@ def draw(frame: pd.DataFrame, path: Path) -> list[Path]:
 def markdown(frame: pd.DataFrame) -> dict[str, str]:
     """The README's step table of each published number (``frame``: :func:`collect`'s rows),
     keyed by :attr:`Entry.chain` (its steps' names without ``-<step>``)."""
-    chains = frame["experiment"].str.rsplit("-", n=1).str[0]
     tables = {}
-    for chain, g in frame.groupby(chains, sort=False):
+    for chain, g in frame.groupby(_chains(frame), sort=False):
         lines = ["| step | restores | headline | interval | seeds |", "|---|---|---|---|---|"]
         for r in g.sort_values("step").itertuples():
             kind = "mean of per-shift bounds" if r.interval == "mean of bounds" else "bootstrap"

@@ -47,17 +47,15 @@ def check_auto_options(
     """``fallback_tolerance`` >= 0 (a fraction of |uncalibrated mean return|),
     ``fallback_episodes`` >= 1 and ``fallback_unmet`` (one of :data:`FALLBACK_UNMET`;
     "abstain" only with ``rule`` "auto", the one rule it changes)."""
-    out = (
-        check_float("fallback_tolerance", tolerance, ge=0.0),
-        check_int("fallback_episodes", episodes, 1),
-        check_choice("fallback_unmet", unmet, FALLBACK_UNMET),
-    )
-    if out[2] != "best" and rule != "auto":
+    checked_tolerance = check_float("fallback_tolerance", tolerance, ge=0.0)
+    checked_episodes = check_int("fallback_episodes", episodes, 1)
+    unmet_rule = check_choice("fallback_unmet", unmet, FALLBACK_UNMET)
+    if unmet_rule != "best" and rule != "auto":
         raise ParamError(
             ("fallback_unmet", "fallback"),
-            f"fallback_unmet={out[2]!r} applies only with fallback='auto', got fallback={rule!r}",
+            f"fallback_unmet={unmet_rule!r} applies only with fallback='auto', got fallback={rule!r}",
         )
-    return out
+    return checked_tolerance, checked_episodes, unmet_rule
 
 
 def abstains(record: dict[str, Any] | None) -> bool:
