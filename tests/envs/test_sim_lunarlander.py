@@ -6,7 +6,8 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from ccalib.envs import make_sim
+from ccalib.envs import make_env, make_sim
+from ccalib.envs.sim_lunarlander import lander_step
 from ccalib.evaluation import evaluate, greedy, paired_seeds
 
 
@@ -94,3 +95,43 @@ def test_idle_sub_envs_are_not_stepped():
             _, _, terminated, truncated = sim.step(POLICY(sim.obs))
             sim.retire(terminated | truncated)
     assert rows[0] == 3 and rows[-1] == 1 and rows == sorted(rows, reverse=True)
+
+
+STEP_CASES = {  # shift parameters of make_env; every action is drawn, so every branch runs
+    "nominal": {},
+    "gravity": {"gravity": -11.5},
+    "weak gravity": {"gravity": -1.0},
+    "engines": {"main_engine_power": 20.0, "side_engine_power": 1.7},
+    "wind": {"wind_power": 12.0, "turbulence_power": 1.5},
+}
+
+
+@pytest.mark.parametrize("case", sorted(STEP_CASES))
+def test_lander_step_equals_gymnasium_step_bit_for_bit(case):
+    """``lander_step`` on an unwrapped env == ``make_env(...).step`` (its wrappers and engine
+    powers included): every observation's bytes, reward and termination flag, step by step,
+    over uniformly random actions until each episode ends."""
+    params = STEP_CASES[case]
+    reference = make_env("LunarLander-v3", **params)
+    lean = make_env("LunarLander-v3", **params)
+    main = lean.get_wrapper_attr("main_engine_power")
+    side = lean.get_wrapper_attr("side_engine_power")
+    obs = np.zeros(8, dtype=np.float32)
+    rng = np.random.default_rng(3)
+    steps = 0
+    for seed in range(20, 40):
+        expected, _ = reference.reset(seed=seed)
+        got, _ = lean.reset(seed=seed)
+        assert got.tobytes() == expected.tobytes()
+        done = False
+        while not done:
+            action = int(rng.integers(4))
+            expected, reward, terminated, truncated, _ = reference.step(action)
+            got_reward, got_terminated = lander_step(lean.unwrapped, action, main, side, obs)
+            assert obs.tobytes() == expected.tobytes(), (seed, steps)
+            assert (got_reward, got_terminated) == (reward, terminated), (seed, steps)
+            done = terminated or truncated
+            steps += 1
+    assert steps > 800  # whole episodes, not a few steps
+    reference.close()
+    lean.close()
