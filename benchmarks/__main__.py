@@ -16,6 +16,7 @@ import time
 BENCHMARKS = [
     "bench_stats",
     "bench_calibration",
+    "bench_knn",
     "bench_evaluation",
     "bench_training",
     "bench_scheduler",

@@ -10,11 +10,14 @@ distance inf (scipy's tree stops searching there; the others search fully). Exac
 
 from __future__ import annotations
 
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
 from ccalib.calibration.choices import INDEXES
+
+if TYPE_CHECKING:
+    from scipy.spatial import cKDTree
 
 # chosen by benchmarks/bench_calibration.py (see benchmarks/results/calibration.md)
 DEFAULT_INDEX = "ckdtree"
@@ -78,13 +81,22 @@ class SklearnKDTree(_FullSearch):
         return dist, idx.astype(np.int64)
 
 
+def ckdtree(points: np.ndarray) -> cKDTree:
+    """scipy's ``cKDTree`` over (n, d) points, split at sliding midpoints (``balanced_tree=False``)
+    into leaves of up to 32 points. The search is exact whatever the splits: it computes the
+    same distances in the same order, so it returns the same neighbours in the same order (ties
+    at the k-th distance aside) as the default tree (median splits, leaves of 16), at 0.98 - 1.32x
+    its speed (benchmarks/results/knn.md; 1.6x on a LunarLander ledger evaluation's queries)."""
+    from scipy.spatial import cKDTree
+
+    return cKDTree(np.asarray(points, dtype=np.float64), leafsize=32, balanced_tree=False)
+
+
 class ScipyCKDTree:
-    """scipy ``cKDTree``, single-threaded (``workers=1``)."""
+    """scipy ``cKDTree`` (:func:`ckdtree`), single-threaded (``workers=1``)."""
 
     def __init__(self, points: np.ndarray) -> None:
-        from scipy.spatial import cKDTree
-
-        self.tree = cKDTree(np.asarray(points, dtype=np.float64))
+        self.tree = ckdtree(points)
 
     def query(self, q: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
         return self.query_within(q, k, np.inf)
@@ -139,12 +151,10 @@ class ActionGroupedCKDTree:
     """
 
     def __init__(self, states: np.ndarray, actions: np.ndarray, coords: np.ndarray) -> None:
-        from scipy.spatial import cKDTree
-
         self.states = np.asarray(states, dtype=np.float64)
         self.coords = np.asarray(coords, dtype=np.float64)  # (n_actions,) action coordinates
         self.rows = [np.flatnonzero(actions == a) for a in range(self.coords.size)]
-        self.trees = [cKDTree(self.states[r]) if r.size else None for r in self.rows]
+        self.trees = [ckdtree(self.states[r]) if r.size else None for r in self.rows]
         self.n = self.states.shape[0]
         # cKDTree's joint sum is the state sum + the action term unless the action dimension
         # starts a new block of four (state dims 3, 7, ...): then it is summed afresh
