@@ -45,12 +45,12 @@ def lander_step(
     env: Any, action: int, main_power: float, side_power: float, obs_out: np.ndarray
 ) -> tuple[float, bool]:
     """``LunarLander.step(action)`` of a discrete, non-rendering LunarLander-v3 with engine
-    powers ``main_power`` / ``side_power`` (gymnasium 1.x ``lunar_lander.py``, ``step``):
-    the same operations in the same order, so the same floats, without its per-step overheads
+    powers ``main_power`` / ``side_power`` (``lunar_lander.py`` of gymnasium 1.4, the locked
+    version): the same operations in the same order, so the same floats, without its overheads
     (numpy scalars, the action assert, the module-global engine powers). Writes the (8,)
     observation into ``obs_out`` (float32, as ``np.array(state, dtype=np.float32)``) and
     returns (reward, terminated). ``action`` must be 0-3 (the engine checks each batch).
-    Bit-equal to gymnasium's step: tests/envs/test_sim_lunarlander.py."""
+    Bit-equal to the installed gymnasium's step: tests/envs/test_sim_lunarlander.py."""
     lander, legs = env.lander, env.legs
     if env.enable_wind and not (legs[0].ground_contact or legs[1].ground_contact):
         wind_mag = (
