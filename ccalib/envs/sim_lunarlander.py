@@ -75,25 +75,22 @@ def lander_step(
     d1 = (-1.0 + 2.0 * rng.random()) / _SCALE
     m_power = 0.0
     if action == 2:  # main engine
-        m_power = 1.0
-        ox = tip0 * (_MAIN_Y + 2 * d0) + side0 * d1
-        oy = -tip1 * (_MAIN_Y + 2 * d0) - side1 * d1
+        m_power = 1.0  # a discrete engine fires at full power: gymnasium's "* m_power" is exact
+        below = _MAIN_Y + 2 * d0
+        ox = tip0 * below + side0 * d1
+        oy = -tip1 * below - side1 * d1
         pos = lander.position
         impulse_pos = (pos[0] + ox, pos[1] + oy)
-        lander.ApplyLinearImpulse(
-            (-ox * main_power * m_power, -oy * main_power * m_power), impulse_pos, True
-        )
+        lander.ApplyLinearImpulse((-ox * main_power, -oy * main_power), impulse_pos, True)
     s_power = 0.0
     if action == 1 or action == 3:  # side engines: 1 left, 3 right
-        direction = action - 2
         s_power = 1.0
-        ox = tip0 * d0 + side0 * (3 * d1 + direction * _SIDE_AWAY / _SCALE)
-        oy = -tip1 * d0 - side1 * (3 * d1 + direction * _SIDE_AWAY / _SCALE)
+        away = 3 * d1 + (action - 2) * _SIDE_AWAY / _SCALE
+        ox = tip0 * d0 + side0 * away
+        oy = -tip1 * d0 - side1 * away
         pos = lander.position
         impulse_pos = (pos[0] + ox - tip0 * 17 / _SCALE, pos[1] + oy + tip1 * _SIDE_HEIGHT / _SCALE)
-        lander.ApplyLinearImpulse(
-            (-ox * side_power * s_power, -oy * side_power * s_power), impulse_pos, True
-        )
+        lander.ApplyLinearImpulse((-ox * side_power, -oy * side_power), impulse_pos, True)
     env.world.Step(_DT, 6 * 30, 2 * 30)
     pos = lander.position
     vel = lander.linearVelocity
