@@ -26,6 +26,7 @@ import numpy as np
 import torch
 from threadpoolctl import threadpool_limits
 
+from benchmarks.report import publish
 from ccalib.calibration import CCNN, CCDisc, Transitions
 from ccalib.calibration.ccnn import EMBEDDING_INDEX
 from ccalib.calibration.knn import DEFAULT_INDEX, INDEXES, ActionGroupedCKDTree, ScipyCKDTree
@@ -366,9 +367,7 @@ def run(quick: bool) -> None:
     lines += ["", "## CC-DISC memory (grows with visited cells, not bins^dims)", ""]
     lines += memory_table(data)
     text = "\n".join(lines) + "\n"
-    print(text)
-    RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    RESULTS.write_text(text)
+    publish(text, RESULTS)
 
 
 if __name__ == "__main__":

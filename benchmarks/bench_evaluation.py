@@ -37,6 +37,7 @@ from threadpoolctl import threadpool_limits
 
 from benchmarks.agents import trained_agent
 from benchmarks.bench_calibration import random_policy_transitions
+from benchmarks.report import publish
 from ccalib.agents import q_function
 from ccalib.calibration import CCDisc
 from ccalib.envs import ENV_IDS, SHIFTS, make_env, thesis_grid
@@ -173,9 +174,7 @@ def run(quick: bool) -> None:
         if env_id == "CartPole-v1":
             job = ccdisc_job(q_fn, grid, episodes, repeats)
     text = report(rows, job, quick, repeats, load, episodes)
-    print(text)
-    RESULTS.parent.mkdir(exist_ok=True)
-    RESULTS.write_text(text)
+    publish(text, RESULTS)
 
 
 def report(rows, job, quick: bool, repeats: int, load: float, episodes: int) -> str:

@@ -31,8 +31,10 @@ from benchmarks.bench_calibration import (
     ENVS,
     interleaved_medians,
     make_q,
+    probe_states,
     random_policy_transitions,
 )
+from benchmarks.report import publish
 from ccalib.calibration import CCNN, Transitions
 from ccalib.calibration.knn import inclusive_bound
 from ccalib.envs import SHIFTS, thesis_grid
@@ -49,8 +51,7 @@ def workloads(quick: bool) -> list[tuple[str, Transitions, object, list[np.ndarr
     out = []
     for env_id, (d, a) in ENVS.items():
         t = random_policy_transitions(env_id, 10_000, seed=0)
-        rng = np.random.default_rng(4)
-        probes = t.obs[rng.integers(0, len(t), 3 * BATCH)] + np.float32(0.01)
+        probes = probe_states(t, seed=4, n=3 * BATCH)
         out.append((f"{env_id}, random policy", t, make_q(d, a, seed=0), np.split(probes, 3)))
     for env_id in ("CartPole-v1", "LunarLander-v3"):
         q_fn = trained_agent(env_id).q_fn()
@@ -160,9 +161,7 @@ def run(quick: bool) -> None:
     ]
     lines += table(workloads(quick), reps)
     text = "\n".join(lines) + "\n"
-    print(text)
-    RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    RESULTS.write_text(text)
+    publish(text, RESULTS)
 
 
 if __name__ == "__main__":

@@ -24,6 +24,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from benchmarks.report import publish
+
 RESULTS = Path(__file__).parent / "results" / "scheduler.md"
 
 
@@ -141,9 +143,7 @@ def main() -> None:
         lines.append(f"| {name} | {m['wall']:.1f} | {m['wall'] / naive:.2f}x | {per_job} |")
     lines += ["", f"Speed-up 1 → 2 workers: **{one / two:.2f}x** (ideal 2.0 on 2 cores)."]
     text = "\n".join(lines) + "\n"
-    print(text)
-    RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    RESULTS.write_text(text)
+    publish(text, RESULTS)
 
 
 if __name__ == "__main__":

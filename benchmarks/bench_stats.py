@@ -20,6 +20,7 @@ import numpy as np
 import scipy.stats as ss
 import torch
 
+from benchmarks.report import publish
 from ccalib.stats import bootstrap_ci
 
 N_SEEDS, N_SHIFTS = 25, 24
@@ -107,9 +108,7 @@ def main() -> None:
         f"rliable: {t_rl / rliable_reps * reps:.1f} s.",
     ]
     text = "\n".join(lines) + "\n"
-    print(text)
-    RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    RESULTS.write_text(text)
+    publish(text, RESULTS)
 
 
 if __name__ == "__main__":

@@ -37,6 +37,7 @@ from typing import Any
 import torch
 from stable_baselines3.common.callbacks import BaseCallback
 
+from benchmarks.report import publish
 from ccalib.agents import ALGOS, resolve_hparams, train
 from ccalib.envs import ENV_IDS
 
@@ -241,9 +242,7 @@ def main() -> None:
     report = (render(rows, steps) if rows else "") + render_determinism(
         measure_determinism(steps, repeats), steps, repeats
     )
-    print(report)
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(report)
+    publish(report, args.out)
 
 
 if __name__ == "__main__":
