@@ -14,7 +14,6 @@ repetitions.
 
 from __future__ import annotations
 
-import argparse
 import os
 import platform
 import time
@@ -24,9 +23,8 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 import torch
-from threadpoolctl import threadpool_limits
 
-from benchmarks.report import publish
+from benchmarks.report import main_one_thread, publish
 from ccalib.calibration import CCNN, CCDisc, Transitions
 from ccalib.calibration.ccnn import EMBEDDING_INDEX
 from ccalib.calibration.knn import DEFAULT_INDEX, INDEXES, ActionGroupedCKDTree, ScipyCKDTree
@@ -296,12 +294,7 @@ def memory_table(data) -> list[str]:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="short run (< 2 min)")
-    args = parser.parse_args()
-    torch.set_num_threads(1)
-    with threadpool_limits(limits=1):  # numpy's BLAS on one thread too, like torch
-        run(args.quick)
+    main_one_thread(__doc__, "short run (< 2 min)", run)
 
 
 def run(quick: bool) -> None:

@@ -21,7 +21,6 @@ interleaved, and the median is reported. CartPole also times the evaluation job 
 
 from __future__ import annotations
 
-import argparse
 import itertools
 import os
 import platform
@@ -31,13 +30,11 @@ from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
-import torch
 from stable_baselines3 import DQN
-from threadpoolctl import threadpool_limits
 
 from benchmarks.agents import trained_agent
 from benchmarks.bench_calibration import random_policy_transitions
-from benchmarks.report import publish
+from benchmarks.report import main_one_thread, publish
 from ccalib.agents import q_function
 from ccalib.calibration import CCDisc
 from ccalib.envs import ENV_IDS, SHIFTS, make_env, thesis_grid
@@ -125,12 +122,7 @@ def ccdisc_job(q_fn, grid: np.ndarray, episodes: int, repeats: int) -> tuple[flo
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="fewer episodes (a few minutes)")
-    args = parser.parse_args()
-    torch.set_num_threads(1)
-    with threadpool_limits(limits=1):
-        run(args.quick)
+    main_one_thread(__doc__, "fewer episodes (a few minutes)", run)
 
 
 def run(quick: bool) -> None:

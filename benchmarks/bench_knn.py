@@ -16,16 +16,13 @@ evaluation pool), every action; thread-CPU medians of interleaved repetitions; t
 
 from __future__ import annotations
 
-import argparse
 import copy
 import os
 import platform
 from pathlib import Path
 
 import numpy as np
-import torch
 from scipy.spatial import cKDTree
-from threadpoolctl import threadpool_limits
 
 from benchmarks.bench_calibration import (
     ENVS,
@@ -34,7 +31,7 @@ from benchmarks.bench_calibration import (
     probe_states,
     random_policy_transitions,
 )
-from benchmarks.report import publish
+from benchmarks.report import main_one_thread, publish
 from ccalib.calibration import CCNN, Transitions
 from ccalib.calibration.knn import inclusive_bound
 from ccalib.envs import SHIFTS, thesis_grid
@@ -137,12 +134,7 @@ def row(label: str, setting: str, m: dict[str, float], n_batches: int, same: boo
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="short run (a few minutes)")
-    args = parser.parse_args()
-    torch.set_num_threads(1)
-    with threadpool_limits(limits=1):
-        run(args.quick)
+    main_one_thread(__doc__, "short run (a few minutes)", run)
 
 
 def run(quick: bool) -> None:
