@@ -10,7 +10,7 @@ experiment spec; steps that change only statistics reuse every job (content keys
     ccalib run experiments/thesis/ledger/<step>.yaml ...       # the runs
     python -m service.ledger collect -w WORKSPACE [--out results/thesis/ledger.csv]
     python -m service.ledger figure [CSV]      # results/thesis/ledger.png and .svg
-    python -m service.ledger table [CSV]       # the README's step tables, one per number
+    python -m service.ledger table [CSV]       # the README's summary and step tables
 """
 
 from __future__ import annotations
@@ -242,6 +242,43 @@ def markdown(frame: pd.DataFrame) -> dict[str, str]:
     return tables
 
 
+def largest_move(g: pd.DataFrame) -> pd.Series:
+    """The step of one chain (``g``: its rows) whose restored choice moves the headline most
+    from the step before it (largest absolute change; step 0 has no step before it)."""
+    g = g.sort_values("step")
+    moves = g["headline"].diff().abs()
+    return g.loc[moves.iloc[1:].idxmax()]
+
+
+def summary(frame: pd.DataFrame) -> str:
+    """The README's one-line-per-chain summary of the ledger (``frame``: :func:`collect`'s
+    rows of complete chains): the published value, step 0 (full reference protocol, with the
+    notebook's interval) and whether its headline lies inside the published interval, the step that moves the headline
+    most, and the last step (ccalib's defaults)."""
+    lines = ["| number | published | full reference protocol (step 0) | inside? "
+             "| choice that moves it most | ccalib's defaults |",
+             "|---|---|---|---|---|---|"]  # fmt: skip
+    chains = _chains(frame)
+    for chain, g in frame.groupby(chains, sort=False):
+        g = g.sort_values("step")
+        first, last, move = g.iloc[0], g.iloc[-1], largest_move(g)
+        before = g[g["step"] < move["step"]].iloc[-1]
+        inside = first["published_lo"] <= first["headline"] <= first["published_hi"]
+        name = f"{first['env'].split('-')[0]} {first['method'].upper()}"
+        same_number = frame["env"].eq(first["env"]) & frame["method"].eq(first["method"])
+        if (same_number & chains.ne(chain)).any():  # two chains (LunarLander's k 25, k 50)
+            name += f" ({str(chain).removeprefix('ledger-').split('-')[1]})"
+        lines.append(
+            f"| {name} | {first['published']:.3f} ({first['published_lo']:.3f} – "
+            f"{first['published_hi']:.3f}) | {first['headline']:.3f} ({first['ci_lo']:.3f} – "
+            f"{first['ci_hi']:.3f}) | "
+            f"{'yes' if inside else 'no'} | {move['step']}: {move['change']} "
+            f"({before['headline']:.3f} → {move['headline']:.3f}) | "
+            f"{last['headline']:.3f} ({last['ci_lo']:.3f} – {last['ci_hi']:.3f}) |"
+        )
+    return "\n".join(lines)
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="python -m service.ledger", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -252,11 +289,13 @@ def main(argv: list[str] | None = None) -> None:
     p_collect.add_argument("--out", type=Path, default=ROOT / "results" / "thesis" / "ledger.csv")
     p_draw = sub.add_parser("figure", help="draw the ledger CSV")
     p_draw.add_argument("csv", type=Path, nargs="?", default=ROOT / "results/thesis/ledger.csv")
-    p_table = sub.add_parser("table", help="print the README's step tables from the ledger CSV")
+    p_table = sub.add_parser("table", help="print the README's summary and step tables")
     p_table.add_argument("csv", type=Path, nargs="?", default=ROOT / "results/thesis/ledger.csv")
     args = parser.parse_args(argv)
     if args.command == "table":
-        for chain, text in markdown(pd.read_csv(args.csv)).items():
+        frame = pd.read_csv(args.csv)
+        print(f"summary\n\n{summary(frame)}\n")
+        for chain, text in markdown(frame).items():
             print(f"{chain}\n\n{text}\n")
         return
     if args.command == "figure":

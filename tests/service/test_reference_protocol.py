@@ -275,6 +275,49 @@ def test_the_readme_ledger_tables_are_drawn_from_the_committed_csv() -> None:
         assert len(rows) == (frame["experiment"].str.startswith(chain + "-")).sum()
 
 
+def test_the_readme_ledger_summary_is_drawn_from_the_committed_csv() -> None:
+    import pandas as pd
+
+    from service.ledger import summary
+
+    root = Path(__file__).resolve().parents[2]
+    table = summary(pd.read_csv(root / "results" / "thesis" / "ledger.csv"))
+    assert table in (root / "README.md").read_text(), "run: python -m service.ledger table"
+
+
+def test_the_summary_names_the_largest_move_and_whether_step_0_is_inside() -> None:
+    """Hand-computed on two chains of one number and one of another: the largest move is
+    the largest absolute step-to-step change (a fall counts as much as a rise), and the
+    two-chain number is told apart by its chain's k."""
+    import pandas as pd
+
+    from service.ledger import COLUMNS, largest_move, summary
+
+    def rows(chain: str, env: str, heads: list[float]) -> list[dict]:
+        return [{"env": env, "method": "cc-nn", "step": s, "change": f"c{s}", "headline": h,
+                 "ci_lo": h - 0.1, "ci_hi": h + 0.1, "n_seeds": 9, "published": 1.1,
+                 "published_lo": 0.9, "published_hi": 1.3, "experiment": f"{chain}-{s:02d}",
+                 "interval": "bootstrap"} for s, h in enumerate(heads)]  # fmt: skip
+
+    frame = pd.DataFrame(
+        rows("ledger-lunarlander-k25-cc-nn", "LunarLander-v3", [1.2, 1.25, 0.95, 1.0])
+        + rows("ledger-lunarlander-k50-cc-nn", "LunarLander-v3", [1.4, 1.1, 1.15])
+        + rows("ledger-acrobot-cc-nn", "Acrobot-v1", [1.0, 1.01]),
+        columns=COLUMNS,
+    )
+    k25 = frame[frame["experiment"].str.contains("k25")].sample(frac=1.0, random_state=0)
+    assert largest_move(k25)["step"] == 2  # |0.95 - 1.25| = 0.30 beats 0.05 and 0.05
+    lines = summary(frame).splitlines()[2:]
+    assert lines == [
+        "| LunarLander CC-NN (k25) | 1.100 (0.900 – 1.300) | 1.200 (1.100 – 1.300) | yes "
+        "| 2: c2 (1.250 → 0.950) | 1.000 (0.900 – 1.100) |",
+        "| LunarLander CC-NN (k50) | 1.100 (0.900 – 1.300) | 1.400 (1.300 – 1.500) | no "
+        "| 1: c1 (1.400 → 1.100) | 1.150 (1.050 – 1.250) |",
+        "| Acrobot CC-NN | 1.100 (0.900 – 1.300) | 1.000 (0.900 – 1.100) | yes "
+        "| 1: c1 (1.000 → 1.010) | 1.010 (0.910 – 1.110) |",
+    ]
+
+
 def test_the_figure_draws_one_row_per_chain(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
