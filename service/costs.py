@@ -4,7 +4,9 @@ A job's CPU time is its size (``units``: env steps to train, transitions to cali
 episodes to evaluate) times a rate in CPU seconds per unit. The rate of a job's group (kind,
 env, variant: the algo of a train job, the method of a calibrate or evaluate job) is the
 median over finished jobs of that group in the store (:func:`service.queries.finished_jobs`);
-with none, of its kind and env; with none, :data:`BENCHMARK_RATES` (benchmarks/results/).
+with none, the measured rate of another variant of its kind and env times the benchmarks' ratio
+of the two (the median over such variants); with none in the benchmarks, the median of its
+kind and env; with none, :data:`BENCHMARK_RATES` (benchmarks/results/).
 The wall time on N CPUs is the larger of total / N and the critical path, evaluation jobs
 counted as split along their grid (service/chunks.py). docs/scaling.md checks it.
 """
@@ -95,11 +97,16 @@ class Rates:
         """(CPU seconds per unit, where it came from) for group ``g``."""
         if g in self.measured:
             return statistics.median(self.measured[g]), "store"
-        same_env = [r for h, rs in self.measured.items() if (h.kind, h.env) == (g.kind, g.env)
-                    for r in rs]  # fmt: skip
-        if same_env:
-            return statistics.median(same_env), "store (kind, env)"
+        others = {h: rs for h, rs in self.measured.items() if (h.kind, h.env) == (g.kind, g.env)}
         bench = BENCHMARK_RATES.get((g.kind, g.env), {})
+        # another variant of this kind and env was measured: its rate times the benchmarks'
+        # ratio of the two, so a cheap method is not priced as the env's most expensive one
+        scaled = [statistics.median(rs) * bench[g.variant] / bench[h.variant]
+                  for h, rs in others.items() if g.variant in bench and h.variant in bench]  # fmt: skip
+        if scaled:
+            return statistics.median(scaled), "store × benchmark ratio"
+        if others:
+            return statistics.median([r for rs in others.values() for r in rs]), "store (kind, env)"
         if g.variant in bench:
             return bench[g.variant], "benchmarks"
         return max(bench.values(), default=1.0e-3), "benchmarks (kind, env)"

@@ -127,3 +127,30 @@ def test_cost_model_rates_wall_time_and_split():
     done = estimate([(j, 1) for j in jobs], rates, done={j.key for j in jobs})
     assert wall_time(done, 4).seconds == 0.0
     assert [r["jobs"] for r in by_kind(est)] == [2, 4, 6]
+
+
+def test_an_unmeasured_method_is_priced_from_a_measured_one_by_the_benchmarks_ratio():
+    """Only the uncalibrated evaluations are in the store: CC-DISC's and CC-NN's are their
+    measured rate times the benchmarks' ratio for CartPole (hand-computed), not the same
+    rate for every method; with no benchmark for the env, the kind-and-env median is used."""
+    from service.costs import BENCHMARK_RATES, Group
+
+    jobs = plan(parse_spec(TINY_SPEC))
+    uncal = next(j for j in jobs if j.kind == "evaluate" and j.payload["calibrator"] is None)
+    per_episode = 0.004  # 2 shift values x 5 episodes in 0.04 s
+    rates = Rates.from_finished([(uncal.key, "evaluate", uncal.payload, 10 * per_episode)])
+    bench = BENCHMARK_RATES[("evaluate", "CartPole-v1")]
+    for method in ("cc-disc", "cc-nn"):
+        rate, source = rates.rate(Group("evaluate", "CartPole-v1", method))
+        assert source == "store × benchmark ratio"
+        assert rate == pytest.approx(per_episode * bench[method] / bench["none"])
+    costs = {e.group.variant: e.cpu_s for e in estimate([(j, 1) for j in jobs], rates, set())
+             if e.job.kind == "evaluate"}  # fmt: skip
+    assert costs["cc-nn"] == pytest.approx(10 * per_episode * bench["cc-nn"] / bench["none"])
+    other_env = Rates.from_finished(
+        [(uncal.key, "evaluate", {**uncal.payload, "env": "Custom-v0"}, 10 * per_episode)]
+    )
+    assert other_env.rate(Group("evaluate", "Custom-v0", "cc-nn")) == (
+        pytest.approx(per_episode),
+        "store (kind, env)",
+    )
