@@ -99,12 +99,16 @@ def usable_ratios(ratios: pd.DataFrame, below_r_min: str) -> pd.DataFrame:
 
 
 def improvement_frame(ratios: pd.DataFrame, reps: int, level: float, seed: int) -> pd.DataFrame:
-    """Probability that calibration improves the mean return (paired over seeds), overall."""
+    """Probability that calibration improves the mean return (paired over seeds), overall.
+
+    Over every (seed, shift value) row, those below r_min included: P(improvement) compares
+    the two mean returns and needs no r_min, which only the ratio divides by. (Leaving those
+    rows out dropped every seed that had one at any shift value, since a seed must have all
+    of them: 4 of MountainCar's 8 seeds, 8 of 9 in LunarLander's ledger.)"""
     from ccalib.stats import probability_of_improvement
 
     rows = []
-    usable = ratios[~ratios["below_r_min"].astype(bool)] if len(ratios) else ratios
-    for (algo, method), g in usable.groupby(["algo", "method"], sort=True):
+    for (algo, method), g in ratios.groupby(["algo", "method"], sort=True):
         mu_c = g.pivot(index="seed", columns="shift_value", values="mu_calibrated").dropna()
         mu_u = g.pivot(index="seed", columns="shift_value", values="mu_uncalibrated").loc[
             mu_c.index

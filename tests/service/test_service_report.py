@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import pytest
 from sqlalchemy import select
 from tiny_spec import TINY_SPEC
 
@@ -72,3 +73,28 @@ def test_ccalib_report_of_an_experiment_not_run_yet_exits_0_and_says_so(tmp_path
 def test_fmt_ratio_is_importable_from_the_package() -> None:
     assert fmt_ratio(1.23456) == "1.235" and fmt_ratio(float("nan")) == "—"
     assert fmt_ratio(None) == "—"
+
+
+def test_p_improvement_counts_every_seed_even_with_rows_below_r_min() -> None:
+    """Rows below r_min (no ratio) at different shift values for different seeds stay in
+    P(improvement), which compares the mean returns: hand-computed over all 3 seeds, and the
+    bootstrap CI is not the one-seed degenerate point."""
+    import pandas as pd
+
+    from service.report import improvement_frame
+
+    mu = {  # seed -> [(calibrated, uncalibrated) at shift 1, 2, 3]
+        0: [(5.0, 4.0), (-1.0, -2.0), (3.0, 3.0)],  # below r_min = 0 at shift 2
+        1: [(1.0, 2.0), (6.0, 5.0), (-3.0, -1.0)],  # below r_min at shift 3
+        2: [(2.0, 1.0), (4.0, 5.0), (7.0, 6.0)],  # none below
+    }
+    rows = [{"algo": "dqn", "method": "cc-nn", "seed": s, "shift_value": float(j + 1),
+             "mu_calibrated": c, "mu_uncalibrated": u, "r_min": 0.0,
+             "ratio": c / u if min(c, u) > 0 else float("nan"), "below_r_min": min(c, u) <= 0}
+            for s, pairs in mu.items() for j, (c, u) in enumerate(pairs)]  # fmt: skip
+    frame = improvement_frame(pd.DataFrame(rows), reps=2000, level=0.95, seed=0)
+    # wins per shift: (1 + 0 + 1) / 3, (1 + 1 + 0) / 3, (0.5 + 0 + 1) / 3; their mean
+    want = ((2 / 3) + (2 / 3) + (1.5 / 3)) / 3
+    (row,) = frame.itertuples()
+    assert row.p == pytest.approx(want)
+    assert row.p_lo < row.p < row.p_hi
