@@ -253,8 +253,8 @@ def largest_move(g: pd.DataFrame) -> pd.Series:
 def summary(frame: pd.DataFrame) -> str:
     """The README's one-line-per-chain summary of the ledger (``frame``: :func:`collect`'s
     rows of complete chains): the published value, step 0 (full reference protocol, with the
-    notebook's interval) and whether its headline lies inside the published interval, the step that moves the headline
-    most, and the last step (ccalib's defaults)."""
+    notebook's interval) and whether its headline lies inside the published interval, the
+    step that moves the headline most, and the last step (ccalib's defaults)."""
     lines = ["| number | published | full reference protocol (step 0) | inside? "
              "| choice that moves it most | ccalib's defaults |",
              "|---|---|---|---|---|---|"]  # fmt: skip
