@@ -13,6 +13,7 @@ counted as split along their grid (service/chunks.py). docs/scaling.md checks it
 
 from __future__ import annotations
 
+import functools
 import statistics
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
@@ -93,16 +94,21 @@ class Rates:
             )
         return cls(measured)
 
+    @functools.cached_property
+    def medians(self) -> dict[Group, float]:
+        """Each measured group's median rate, computed once (``rate`` runs once per job)."""
+        return {h: statistics.median(rs) for h, rs in self.measured.items()}
+
     def rate(self, g: Group) -> tuple[float, str]:
         """(CPU seconds per unit, where it came from) for group ``g``."""
-        if g in self.measured:
-            return statistics.median(self.measured[g]), "store"
+        if g in self.medians:
+            return self.medians[g], "store"
         others = {h: rs for h, rs in self.measured.items() if (h.kind, h.env) == (g.kind, g.env)}
         bench = BENCHMARK_RATES.get((g.kind, g.env), {})
         # another variant of this kind and env was measured: its rate times the benchmarks'
         # ratio of the two, so a cheap method is not priced as the env's most expensive one
-        scaled = [statistics.median(rs) * bench[g.variant] / bench[h.variant]
-                  for h, rs in others.items() if g.variant in bench and h.variant in bench]  # fmt: skip
+        scaled = [self.medians[h] * bench[g.variant] / bench[h.variant]
+                  for h in others if g.variant in bench and h.variant in bench]  # fmt: skip
         if scaled:
             return statistics.median(scaled), "store × benchmark ratio"
         if others:
