@@ -6,15 +6,12 @@ stopped by Ctrl-C / SIGTERM (the jobs in flight go back to the queue).
 
 from __future__ import annotations
 
-import contextlib
 import os
 import shlex
 import signal
 import subprocess
 import sys
-import threading
 import time
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Annotated
 
@@ -45,25 +42,35 @@ app.add_typer(db_app, name="db")
 def _execute(specs, ws, ray_address: str | None, num_cpus: int | None, progress: bool) -> int:  # noqa: ANN001
     """Run ``specs`` one after another in one driver and one Ray, printing each report; the
     exit code is 1 when any experiment has a failed job, 128 + N when signal N stopped it."""
+    from service import stopping
     from service.scheduler import init_ray, ray_target
 
     try:  # a cluster address that cannot be joined is refused before anything is written
         ray_target(ray_address)
     except ValueError as exc:
         raise fail(str(exc), 2) from None
-    with routed_output(ws.logs, (out, err)) as log:  # third-party output: to the log file only
-        store = ws.store()
-        # every path is absolute from here on; a Ray job's working dir (the cwd) can be cleaned
-        # up under a long-running driver, so the driver works from its workspace instead
-        os.chdir(ws.root)
-        tracker = ws.tracker()
-        out.print(init_ray(ray_address, num_cpus=num_cpus), markup=False, highlight=False)
-        with _sigterm_stops() as stopped_by:
+    # Ctrl-C and SIGTERM (`kill`; `ray job stop` sends it, then SIGKILL after 3 s) ask the
+    # driver to stop; it hands its in-flight jobs back at the next safe point (service.stopping)
+    with stopping.on_signals() as handlers:
+        with routed_output(ws.logs, (out, err)) as log:  # third-party output: the log file only
+            store = ws.store()
+            # every path is absolute from here on; a Ray job's working dir (the cwd) can be
+            # cleaned up under a long-running driver, so the driver works from its workspace
+            os.chdir(ws.root)
+            tracker = ws.tracker()
+            out.print(init_ray(ray_address, num_cpus=num_cpus), markup=False, highlight=False)
+            handlers.take_back()  # ray.init replaced the SIGTERM handler with its own
             try:
-                return _run_each(specs, ws, store, tracker, log, progress)
+                code = _run_each(specs, ws, store, tracker, log, progress)
             except KeyboardInterrupt as stop:
-                err.print(f"stopped by {stopped_by[0].name}: {_stop_message(stop)}", markup=False)
-                return 128 + stopped_by[0].value
+                by = stopping.requested() or signal.SIGINT  # a Ctrl-C before take_back
+                err.print(f"stopped by {by.name}: {_stop_message(stop)}", markup=False)
+                return 128 + by.value
+        late = stopping.requested()  # came after the last job, while the driver closed down
+    if late is not None:
+        err.print(f"stopped by {late.name} after the run had finished", markup=False)
+        return 128 + late.value
+    return code
 
 
 def _stop_message(stop: KeyboardInterrupt) -> str:
@@ -80,29 +87,9 @@ def _stop_message(stop: KeyboardInterrupt) -> str:
     return f"the jobs in flight went back to the queue and every finished job is kept; {resume}"
 
 
-@contextlib.contextmanager
-def _sigterm_stops() -> Iterator[list[signal.Signals]]:
-    """While running, SIGTERM (``kill``; ``ray job stop`` sends it, then SIGKILL after 3 s)
-    stops the driver as Ctrl-C does, so it hands its in-flight jobs back. Yields a one-item
-    list: the signal that stopped the run (SIGINT unless SIGTERM arrived)."""
-    stopped_by = [signal.SIGINT]
-    if threading.current_thread() is not threading.main_thread():  # signals reach main only
-        yield stopped_by
-        return
-
-    def stop(signum: int, _frame: object) -> None:
-        stopped_by[0] = signal.Signals(signum)
-        raise KeyboardInterrupt
-
-    previous = signal.signal(signal.SIGTERM, stop)
-    try:
-        yield stopped_by
-    finally:
-        signal.signal(signal.SIGTERM, previous)
-
-
 def _run_each(specs, ws, store, tracker, log: Path, progress: bool) -> int:  # noqa: ANN001
     """Each spec's run and report, in order; 1 when any experiment has a failed job."""
+    from service import stopping
     from service.progress import ProgressDisplay
     from service.queries import job_failures
     from service.report import build_report
@@ -110,6 +97,7 @@ def _run_each(specs, ws, store, tracker, log: Path, progress: bool) -> int:  # n
 
     code = 0
     for spec in specs:
+        stopping.check()  # a stop asked for while the last spec's report was written
         with exit_if_database_away(spec.name):
             with ProgressDisplay(out, enabled=progress) as display:
                 driver = Driver(store, ws.artefacts(), tracker, on_progress=display.update)

@@ -20,6 +20,8 @@ import time
 from collections.abc import Callable
 from typing import Any, TypeVar
 
+from service import stopping
+
 log = logging.getLogger("ccalib.retry")
 
 T = TypeVar("T")
@@ -136,7 +138,8 @@ class Retrier:
     whichever operation it was, so a long outage spanning several operations ends after
     ``limit_s`` in total, not per operation. Jitter comes from its own ``random.Random``
     (``seed``; None: seeded from the OS), never from the experiment's seeds, so retrying
-    changes no result. ``sleep`` and ``clock`` are there for tests that want no real waiting.
+    changes no result. ``sleep`` (default: a sleep a Ctrl-C or SIGTERM ends, see
+    :mod:`service.stopping`) and ``clock`` are there for tests that want no real waiting.
     """
 
     def __init__(
@@ -145,7 +148,7 @@ class Retrier:
         base_s: float = 0.25,
         max_s: float = 5.0,
         seed: int | None = None,
-        sleep: Callable[[float], None] = time.sleep,
+        sleep: Callable[[float], None] = stopping.sleep,
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
         self.limit_s = limit_from_env() if limit_s is None else limit_s

@@ -22,6 +22,7 @@ from typing import Any
 import ray
 from sqlalchemy import select
 
+from service import stopping
 from service.artefacts import ArtefactStore
 from service.chunks import chunk_widths
 from service.leases import SharedJobs
@@ -310,6 +311,7 @@ class Driver:
         last_beat = time.monotonic()
         try:
             while True:
+                stopping.check()  # a stop asked for by Ctrl-C or SIGTERM: here, between jobs
                 self._take_in(spec, exp_id, shared)
                 free = capacity - sum(width.values())
                 if free > 0:
@@ -324,11 +326,13 @@ class Driver:
                 if not in_flight:
                     if not self._db(shared.held_elsewhere):
                         break  # nothing needed is running anywhere: nothing left to wait for
-                    time.sleep(shared.poll_s)  # another live driver runs what is needed
+                    stopping.sleep(shared.poll_s)  # another live driver runs what is needed
                     continue
                 waited = time.monotonic()
-                done, _ = ray.wait(
-                    list(in_flight), num_returns=1, timeout=min(5.0, self.lease_s / 4)
+                refs = list(in_flight)
+                done = stopping.wait(
+                    lambda t, refs=refs: ray.wait(refs, num_returns=1, timeout=t)[0],
+                    min(5.0, self.lease_s / 4),
                 )
                 summary.waiting_seconds += time.monotonic() - waited
                 for ref in done:

@@ -123,12 +123,14 @@ def test_a_worker_killed_mid_job_is_retried_and_the_experiment_completes(
 
 def _start_tiny_driver(tmp_path: Path, ws: Workspace, output: int) -> subprocess.Popen[str]:
     """``ccalib run`` of the tiny spec in a process (and session) of its own; ``output``:
-    where its stdout and stderr go (subprocess.DEVNULL or PIPE)."""
+    where its stdout and stderr go (subprocess.DEVNULL or PIPE). One CPU, so its jobs run one
+    at a time and the 9 left after the third is done last long enough to be interrupted:
+    with two, a loaded machine could see the run finish before the signal landed."""
     spec_path = tmp_path / "tiny.yaml"
     spec_path.write_text(yaml.safe_dump(TINY_SPEC))
     return subprocess.Popen(
         [sys.executable, "-m", "service.cli", "run", str(spec_path), "-w", str(ws.root),
-         "--num-cpus", "2", "--no-progress"],
+         "--num-cpus", "1", "--no-progress"],
         stdout=output, stderr=output, text=True, start_new_session=True,
     )  # fmt: skip
 
