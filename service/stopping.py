@@ -9,8 +9,10 @@ worker then blocked the interpreter's exit for good, or inside a library's ``exc
 BaseException``, which swallowed it so the run finished and exited 0 (both seen, in
 `tests/service/test_service_faults.py`'s stop test).
 
-The request is process-wide, as signal handlers are; outside :func:`on_signals` nothing is
-ever requested and :func:`check` is a no-op.
+A second signal while the first stop is pending interrupts at once, as a plain Ctrl-C would
+(for a driver stuck outside its safe points, in ``ray.init`` joining a cluster, say). The
+request is process-wide, as signal handlers are; outside :func:`on_signals` nothing is ever
+requested and :func:`check` is a no-op.
 """
 
 from __future__ import annotations
@@ -69,8 +71,11 @@ def wait(poll: Callable[[float], list[Any]], timeout: float) -> list[Any]:
 
 
 def _record(signum: int, _frame: object) -> None:
-    if not _requested:
-        _requested.append(signal.Signals(signum))
+    """The handler: record the first signal; a second one while that stop is still pending
+    (the driver stuck outside its safe points, in ``ray.init`` say) interrupts at once."""
+    if _requested:
+        raise KeyboardInterrupt(signal.Signals(signum).name)
+    _requested.append(signal.Signals(signum))
 
 
 class SignalHandlers:

@@ -50,12 +50,15 @@ def test_a_request_survives_code_that_swallows_keyboard_interrupt() -> None:
             stopping.check()
 
 
-def test_the_first_signal_is_the_one_reported() -> None:
+def test_a_second_signal_interrupts_at_once_and_the_first_is_the_one_reported() -> None:
+    """Ctrl-C twice gets out of a driver stuck outside its safe points."""
     with stopping.on_signals():
         os.kill(os.getpid(), signal.SIGTERM)
         time.sleep(0.05)
-        os.kill(os.getpid(), signal.SIGINT)
-        time.sleep(0.05)
+        with pytest.raises(KeyboardInterrupt) as raised:
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.05)
+        assert not isinstance(raised.value, stopping.StopRequested)
         assert stopping.requested() == signal.SIGTERM
 
 
