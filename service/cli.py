@@ -17,6 +17,7 @@ from typing import Annotated
 
 import typer
 
+from service import stopping
 from service.cli_calibrate import calibrate
 from service.cli_common import (
     Db,
@@ -42,7 +43,6 @@ app.add_typer(db_app, name="db")
 def _execute(specs, ws, ray_address: str | None, num_cpus: int | None, progress: bool) -> int:  # noqa: ANN001
     """Run ``specs`` one after another in one driver and one Ray, printing each report; the
     exit code is 1 when any experiment has a failed job, 128 + N when signal N stopped it."""
-    from service import stopping
     from service.scheduler import init_ray, ray_target
 
     try:  # a cluster address that cannot be joined is refused before anything is written
@@ -63,7 +63,7 @@ def _execute(specs, ws, ray_address: str | None, num_cpus: int | None, progress:
             try:
                 code = _run_each(specs, ws, store, tracker, log, progress)
             except KeyboardInterrupt as stop:
-                by = stopping.requested() or signal.SIGINT  # a Ctrl-C before take_back
+                by = stopping.requested() or signal.SIGINT  # an interrupt no signal asked for
                 err.print(f"stopped by {by.name}: {_stop_message(stop)}", markup=False)
                 return 128 + by.value
         late = stopping.requested()  # came after the last job, while the driver closed down
@@ -89,7 +89,6 @@ def _stop_message(stop: KeyboardInterrupt) -> str:
 
 def _run_each(specs, ws, store, tracker, log: Path, progress: bool) -> int:  # noqa: ANN001
     """Each spec's run and report, in order; 1 when any experiment has a failed job."""
-    from service import stopping
     from service.progress import ProgressDisplay
     from service.queries import job_failures
     from service.report import build_report

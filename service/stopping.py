@@ -48,13 +48,12 @@ def check() -> None:
 def sleep(seconds: float) -> None:
     """``time.sleep(seconds)`` that raises :class:`StopRequested` within ``POLL_S`` of a
     stop request (and at once if one is pending)."""
-    deadline = time.monotonic() + seconds
-    while True:
-        check()
-        left = deadline - time.monotonic()
-        if left <= 0:
-            return
-        time.sleep(min(POLL_S, left))
+    wait(_sleep_finishing_nothing, seconds)
+
+
+def _sleep_finishing_nothing(t: float) -> list[Any]:
+    time.sleep(t)
+    return []
 
 
 def wait(poll: Callable[[float], list[Any]], timeout: float) -> list[Any]:
