@@ -68,15 +68,19 @@ def paired_rows(folder: Path, env: str) -> list[dict]:
     the report's headline and its P(improvement) (computed as the report computes it)."""
     summary, ratios = _read(folder, "summary.csv"), _read(folder, "ratios.csv")
     improvement = improvement_frame(ratios, REPS, LEVEL, SEED).set_index("method")
-    usable = ratios[~ratios["below_r_min"].astype(bool)]
     nominal = _nominal(env, ratios["shift_value"].unique())
+    overall = summary[summary["scope"] == "overall"].set_index("method")
     rows = []
-    for method, g in usable.groupby("method", sort=False):
-        head = summary[(summary["scope"] == "overall") & (summary["method"] == method)].iloc[0]
+    for method, g in ratios.groupby("method", sort=False):
+        # no overall row: every ratio is below r_min, so the headline is undefined (NaN);
+        # P(improvement) and the nominal means compare mean returns and are defined
+        head = (
+            overall.loc[method] if method in overall.index else pd.Series(np.nan, overall.columns)
+        )
         poi = improvement.loc[method]
-        at = g[np.isclose(g["shift_value"], nominal)]
+        at = g[np.isclose(g["shift_value"], nominal)]  # every kept seed: no r_min is involved
         rows.append(_row(env, method, "paired", head["iqm"], head["ci_lo"], head["ci_hi"],
-                         int(head["n_seeds"]), (poi["p"], poi["p_lo"], poi["p_hi"]),
+                         int(np.nan_to_num(head["n_seeds"])), (poi["p"], poi["p_lo"], poi["p_hi"]),
                          at["mu_calibrated"].mean(), at["mu_uncalibrated"].mean()))  # fmt: skip
     return rows
 
@@ -171,10 +175,10 @@ def _cell(rows: pd.DataFrame) -> str:
 def markdown(frame: pd.DataFrame) -> str:
     lines = ["| env | method | vs | headline (95 % CI) | seeds | P(improvement) | nominal return "
              "(calibrated / uncalibrated) | nominal cost |", "|---|---|---|---|---|---|---|---|"]  # fmt: skip
-    for r in frame.itertuples():
+    for _, r in frame.iterrows():
         lines.append(
-            f"| {r.env.split('-')[0]} | {r.method} | {r.comparison} | {r.headline:.3f} "
-            f"({r.ci_lo:.3f} – {r.ci_hi:.3f}) | {r.n_seeds} | {r.p_improvement:.2f} "
+            f"| {r.env.split('-')[0]} | {r.method} | {r.comparison} | {_headline_cell(r)} "
+            f"| {r.n_seeds} | {r.p_improvement:.2f} "
             f"({r.p_lo:.2f} – {r.p_hi:.2f}) | {r.nominal_calibrated:.1f} / "
             f"{r.nominal_uncalibrated:.1f} | {100 * r.nominal_cost:+.2f} % |"
         )
@@ -204,6 +208,9 @@ def draw(frame: pd.DataFrame, stem: Path) -> None:
         ax.hlines(y, g["ci_lo"], g["ci_hi"], colors=colour, lw=1.5)
         ax.scatter(g["headline"], y, c=colour, zorder=3, s=14)
         ax.axvline(1.0, color="grey", lw=0.8, ls="--")
+        for yi in y[g["headline"].isna().to_numpy()]:  # no point to draw: say why
+            ax.text(0.03, yi, "undefined: all ratios below r_min", fontsize=6, va="center",
+                    color="tab:red", transform=ax.get_yaxis_transform())  # fmt: skip
         ax.set_xscale("log")  # randomisation's ~7x beside calibration's 1-2x
         ax.set_yticks(y, g["method"], fontsize=7)
         ax.set_title(env, fontsize=9)
@@ -242,8 +249,14 @@ POLICIES = {"cc-disc": "CC-DISC", "cc-disc-auto": "CC-DISC, `auto`", "cc-nn": "C
             "cc-nn-auto": "CC-NN, `auto`"}  # fmt: skip
 
 
+def _headline_cell(r: pd.Series) -> str:
+    if np.isnan(r["headline"]):
+        return "undefined (every ratio below r_min)"
+    return f"{r['headline']:.3f} ({r['ci_lo']:.3f} – {r['ci_hi']:.3f})"
+
+
 def _cells(r: pd.Series) -> str:
-    return (f"{r['headline']:.3f} ({r['ci_lo']:.3f} – {r['ci_hi']:.3f}) | "
+    return (f"{_headline_cell(r)} | "
             f"{r['p_improvement']:.2f} ({r['p_lo']:.2f} – {r['p_hi']:.2f}) | "
             f"{r['nominal_calibrated']:.1f} | {100 * r['nominal_cost']:+.2f} % |")  # fmt: skip
 

@@ -101,11 +101,21 @@ def _headline(rep: ExperimentReport) -> list[str]:
         "| algo | method | IQM ratio | 95 % CI | seeds | P(improvement) |",
         "|---|---|---|---|---|---|",
     ]
-    for key, h in rep.headline().items():
+    headline = rep.headline()
+    # a method whose every ratio is below r_min has no IQM but still a P(improvement), which
+    # compares mean returns: it is listed, not left out (a method that drives the returns
+    # below r_min everywhere is the worst case, not a missing one)
+    undefined = {f"{r.algo}/{r.method}": {"p_improvement": r.p, "p_lo": r.p_lo, "p_hi": r.p_hi}
+                 for r in rep.improvement.itertuples() if f"{r.algo}/{r.method}" not in headline}  # fmt: skip
+    for key in sorted(headline.keys() | undefined.keys()):
         algo, method = key.split("/", 1)
+        h = headline.get(key) or undefined[key]
         poi = "—"
         if "p_improvement" in h:
             poi = f"{h['p_improvement']:.2f} ({h['p_lo']:.2f} – {h['p_hi']:.2f})"
+        if key in undefined:
+            lines.append(f"| {algo} | {method} | undefined | — | 0 | {poi} |")
+            continue
         lines.append(
             f"| {algo} | {method} | {fmt_ratio(h['iqm'])} | {fmt_ratio(h['ci_lo'])} – {fmt_ratio(h['ci_hi'])} "
             f"| {h['n_seeds']} | {poi} |"
@@ -115,6 +125,13 @@ def _headline(rep: ExperimentReport) -> list[str]:
         "P(improvement): the share of seeds whose mean return calibration improves, averaged "
         "over the shift grid (ties count half), with its bootstrap CI.",
     ]
+    if undefined:
+        lines += [
+            "",
+            f"undefined: every ratio of {', '.join(f'`{k}`' for k in sorted(undefined))} has a "
+            f"mean return at or below r_min = {rep.spec.r_min():g}, so it has no IQM "
+            '(its returns: "Mean return per shift value" below).',
+        ]
     return lines + (_thesis_headline(rep) if rep.spec.report.thesis_interval else [])
 
 

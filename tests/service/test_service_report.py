@@ -98,3 +98,38 @@ def test_p_improvement_counts_every_seed_even_with_rows_below_r_min() -> None:
     (row,) = frame.itertuples()
     assert row.p == pytest.approx(want)
     assert row.p_lo < row.p < row.p_hi
+
+
+def test_a_method_below_r_min_everywhere_is_listed_as_undefined_not_left_out() -> None:
+    """A method whose calibrated mean is below r_min at every (seed, shift value) has no IQM;
+    the headline table still lists it, with its P(improvement) over the mean returns (0 here:
+    it loses everywhere) and a line naming it (LunarLander's tree: returns -136 to -3495)."""
+    import pandas as pd
+
+    from service.report import improvement_frame, summary_frame
+    from service.report.data import ExperimentReport
+
+    spec = parse_spec(TINY_SPEC)
+    rows = []
+    for method, calibrated in (("cc-disc", 1.5), ("cc-tree", -4.0)):
+        for seed in range(3):
+            for j in range(2):
+                c, u = calibrated + seed + j, 2.0 + seed + j
+                rows.append({"env": spec.env, "algo": "dqn", "method": method, "seed": seed,
+                             "shift_param": "length", "shift_value": float(j),
+                             "mu_calibrated": c, "mu_uncalibrated": u, "r_min": 0.0,
+                             "ratio": c / u, "below_r_min": min(c, u) <= 0})  # fmt: skip
+    ratios = pd.DataFrame(rows)
+    assert ratios.loc[ratios["method"] == "cc-tree", "below_r_min"].all()
+    rep = ExperimentReport(name="tiny", spec=spec, ratios=ratios,
+                           summary=summary_frame(ratios, spec),
+                           agents=pd.DataFrame(columns=["seed", "algo", "kept", "environment"]),
+                           evaluations=pd.DataFrame(),
+                           improvement=improvement_frame(ratios, 2000, 0.95, 0), coverage={})  # fmt: skip
+    assert set(rep.headline()) == {"dqn/cc-disc"}
+    text = markdown(rep, [])
+    (tree_row,) = [line for line in text.splitlines() if line.startswith("| dqn | cc-tree |")]
+    assert tree_row == "| dqn | cc-tree | undefined | — | 0 | 0.00 (0.00 – 0.00) |"
+    assert "undefined: every ratio of `dqn/cc-tree` has a mean return at or below r_min = 0" in text
+    assert any(line.startswith("| dqn | cc-disc | ") and "undefined" not in line
+               for line in text.splitlines())  # fmt: skip
