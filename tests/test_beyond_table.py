@@ -7,6 +7,7 @@ import importlib.util
 import shutil
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import pytest
 
@@ -46,15 +47,49 @@ def test_table_from_report_folders(tmp_path: Path) -> None:
     assert "| CartPole | cc-disc | paired | 1.046 (1.020 – 1.092) | 14 |" in text
 
 
-def test_the_readme_tables_are_the_committed_folders() -> None:
-    """Every README table of "Beyond the thesis" is build.py's, from the committed folders."""
+@pytest.fixture(scope="module")
+def committed() -> tuple:
+    """build.py and its table of the committed folders (built once: it bootstraps them all)."""
     build = _build()
+    return build, build.table()
+
+
+def test_the_readme_tables_are_the_committed_folders(committed) -> None:
+    """Every README table of "Beyond the thesis" is build.py's, from the committed folders."""
+    build, table = committed
     frame = pd.read_csv(ROOT / "results" / "beyond" / "beyond.csv")
     # the committed CSV is the folders' (run: python results/beyond/build.py)
-    pd.testing.assert_frame_equal(frame, build.table(), check_dtype=False, rtol=1e-12)
+    pd.testing.assert_frame_equal(frame, table, check_dtype=False, rtol=1e-12)
     tables = build.readme_tables(frame)
     assert {n.split("-")[1] for n in tables} >= {"cartpole", "mountaincar"}
     readme = (ROOT / "README.md").read_text()
     for name, text in tables.items():
         assert text in readme, f"README lacks the table of {name}: python results/beyond/build.py"
         assert len(text.splitlines()) - 2 == (frame["experiment"] == name).sum()
+
+
+def test_recomputed_percentile_cis_are_the_reports_and_bca_is_printed_beside(committed) -> None:
+    """recomputed_ci(..., "percentile") on LunarLander's passing rows (the folder with flagged
+    ratios and a shift value with none defined) gives each row's own CI, handled as the report
+    handles them, so its BCa interval is a like-for-like check of the same resamples."""
+    build, frame = committed
+    lunar = frame[frame["env"] == "LunarLander-v3"]
+    ok = build.passing(lunar)
+    assert len(ok) and (ok["ci_lo"] > 1).all() and (ok["nominal_cost"] < 0.01).all()
+    again = build.recomputed_ci(lunar, method="percentile")
+    assert again[["ci_lo", "ci_hi"]].to_numpy() == pytest.approx(ok[["ci_lo", "ci_hi"]].to_numpy())
+    bca = build.recomputed_ci(lunar, method="bca")
+    assert (bca["ci_lo"] <= bca["headline"]).all() and (bca["headline"] <= bca["ci_hi"]).all()
+    assert not np.allclose(bca["ci_lo"], again["ci_lo"])  # another interval, not a copy
+
+
+def test_a_method_below_r_min_everywhere_is_an_undefined_row_not_a_missing_one(committed) -> None:
+    """LunarLander's tree (thesis rule) has every calibrated mean below r_min = 0: its row is
+    there, headline NaN (the README: "undefined"), P(improvement) 0 and its nominal cost."""
+    build, frame = committed
+    tree = frame[(frame["env"] == "LunarLander-v3") & (frame["method"] == "cc-disc-tree")]
+    (row,) = tree.itertuples()
+    assert pd.isna(row.headline) and row.n_seeds == 0 and row.p_improvement == 0.0
+    assert row.nominal_calibrated < 0 < row.nominal_uncalibrated and row.nominal_cost > 1
+    tables = build.readme_tables(frame)
+    assert "| CC-DISC, tree | undefined (every ratio below r_min) |" in tables["beyond-lunarlander"]

@@ -25,6 +25,7 @@ nominal return a method gives up (negative: it gains).
 from __future__ import annotations
 
 import re
+import warnings
 from pathlib import Path
 
 import matplotlib
@@ -36,7 +37,7 @@ import pandas as pd  # noqa: E402
 
 from ccalib import plots  # noqa: E402
 from ccalib.envs.specs import SHIFTS  # noqa: E402
-from ccalib.stats import unpaired_headline  # noqa: E402
+from ccalib.stats import bootstrap_ci, unpaired_headline  # noqa: E402
 from service.report.data import improvement_frame  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
@@ -152,12 +153,16 @@ def table(root: Path = HERE) -> pd.DataFrame:
     return pd.DataFrame(rows, columns=COLUMNS)
 
 
+def passing(frame: pd.DataFrame) -> pd.DataFrame:
+    """The post-hoc rows that meet the issue's bar: CI above 1 at a nominal cost under 1 %."""
+    return frame[(frame["comparison"] == "paired") & ~frame["method"].str.startswith("randomised")
+                 & (frame["ci_lo"] > 1.0) & (frame["nominal_cost"] < MAX_NOMINAL_COST)]  # fmt: skip
+
+
 def pick(frame: pd.DataFrame, env: str) -> str:
     """The evidence's answer for ``env`` among the post-hoc methods on the plain agents: the
     highest headline whose CI is above 1 at a nominal cost under 1 %, else that none helps."""
-    ok = frame[(frame["env"] == env) & (frame["comparison"] == "paired")
-               & ~frame["method"].str.startswith("randomised")
-               & (frame["ci_lo"] > 1.0) & (frame["nominal_cost"] < MAX_NOMINAL_COST)]  # fmt: skip
+    ok = passing(frame[frame["env"] == env])
     if ok.empty:
         return "none: no method's CI is above 1 at a nominal cost under 1 %"
     best = ok.sort_values("headline", ascending=False).iloc[0]
@@ -315,6 +320,29 @@ results and is therefore not a nominal-only choice; `cc-disc-auto` is.
 """
 
 
+def recomputed_ci(frame: pd.DataFrame, root: Path = HERE, method: str = "bca") -> pd.DataFrame:
+    """The rows of :func:`passing` with their headline CI recomputed from the folders'
+    ``ratios.csv`` by ``method`` (``bca`` or ``percentile``, ``ccalib.stats.bootstrap_ci``,
+    seed ``SEED``): whether a headline clears 1 only by the interval's method. Flagged ratios
+    are missing values and a shift value with none defined is left out, as in the reports, so
+    ``percentile`` gives the reports' own CI."""
+    rows = []
+    for _, r in passing(frame).iterrows():
+        ratios = _read(root / r["experiment"], "ratios.csv")
+        g = ratios[ratios["method"] == re.sub(r" \(\d+ episodes\)$", "", r["method"])]
+        x = g.assign(ratio=g["ratio"].where(~g["below_r_min"].astype(bool))).pivot(
+            index="seed", columns="shift_value", values="ratio"
+        )
+        x = x.loc[:, x.notna().any()].to_numpy()
+        with warnings.catch_warnings():  # resamples drawing only missing seeds: dropped
+            warnings.simplefilter("ignore", RuntimeWarning)
+            lo, hi = bootstrap_ci(x, reps=REPS, level=LEVEL, seed=SEED, method=method,
+                                  nan_policy="omit")  # fmt: skip
+        rows.append({"env": r["env"], "method": r["method"], "headline": r["headline"],
+                     "ci_lo": float(lo), "ci_hi": float(hi)})  # fmt: skip
+    return pd.DataFrame(rows, columns=["env", "method", "headline", "ci_lo", "ci_hi"])
+
+
 def main(root: Path = HERE) -> pd.DataFrame:
     frame = table(root)
     frame.to_csv(root / "beyond.csv", index=False)
@@ -330,3 +358,8 @@ if __name__ == "__main__":
     print(markdown(frame))
     for name, text in readme_tables(frame).items():  # the README's tables, as it shows them
         print(f"README table of {name}:\n\n{text}\n")
+    print("Rows meeting the bar, their CI by BCa beside the percentile CI:\n")
+    ok, bca = passing(frame), recomputed_ci(frame, method="bca")
+    for r, b in zip(ok.itertuples(), bca.itertuples(), strict=True):
+        print(f"- {r.env} {r.method}: {r.headline:.3f}, percentile {r.ci_lo:.3f} – "
+              f"{r.ci_hi:.3f}, BCa {b.ci_lo:.3f} – {b.ci_hi:.3f}")  # fmt: skip
