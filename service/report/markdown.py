@@ -107,7 +107,7 @@ def _headline(rep: ExperimentReport) -> list[str]:
     # below r_min everywhere is the worst case, not a missing one)
     undefined = {f"{r.algo}/{r.method}": {"p_improvement": r.p, "p_lo": r.p_lo, "p_hi": r.p_hi}
                  for r in rep.improvement.itertuples() if f"{r.algo}/{r.method}" not in headline}  # fmt: skip
-    for key in sorted(headline.keys() | undefined.keys()):
+    for key in sorted(headline.keys() | undefined.keys(), key=lambda k: tuple(k.split("/", 1))):
         algo, method = key.split("/", 1)
         h = headline.get(key) or undefined[key]
         poi = "—"
