@@ -37,7 +37,7 @@ import pandas as pd  # noqa: E402
 
 from ccalib import plots  # noqa: E402
 from ccalib.envs.specs import SHIFTS  # noqa: E402
-from ccalib.stats import bootstrap_ci, unpaired_headline  # noqa: E402
+from ccalib.stats import summarise, unpaired_headline  # noqa: E402
 from service.report.data import improvement_frame  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
@@ -322,24 +322,19 @@ results and is therefore not a nominal-only choice; `cc-disc-auto` is.
 
 def recomputed_ci(frame: pd.DataFrame, root: Path = HERE, method: str = "bca") -> pd.DataFrame:
     """The rows of :func:`passing` with their headline CI recomputed from the folders'
-    ``ratios.csv`` by ``method`` (``bca`` or ``percentile``, ``ccalib.stats.bootstrap_ci``,
-    seed ``SEED``): whether a headline clears 1 only by the interval's method. Flagged ratios
-    are missing values and a shift value with none defined is left out, as in the reports, so
-    ``percentile`` gives the reports' own CI."""
+    ``ratios.csv`` by ``method`` (``bca`` or ``percentile``) through the reports' own
+    ``ccalib.stats.summarise`` (seed ``SEED``): whether a headline clears 1 only by the
+    interval's method. ``percentile`` gives the reports' own CI."""
     rows = []
     for _, r in passing(frame).iterrows():
         ratios = _read(root / r["experiment"], "ratios.csv")
-        g = ratios[ratios["method"] == re.sub(r" \(\d+ episodes\)$", "", r["method"])]
-        x = g.assign(ratio=g["ratio"].where(~g["below_r_min"].astype(bool))).pivot(
-            index="seed", columns="shift_value", values="ratio"
-        )
-        x = x.loc[:, x.notna().any()].to_numpy()
+        one = ratios[ratios["method"] == re.sub(r" \(\d+ episodes\)$", "", r["method"])]
         with warnings.catch_warnings():  # resamples drawing only missing seeds: dropped
             warnings.simplefilter("ignore", RuntimeWarning)
-            lo, hi = bootstrap_ci(x, reps=REPS, level=LEVEL, seed=SEED, method=method,
-                                  nan_policy="omit")  # fmt: skip
+            summary = summarise(one, reps=REPS, level=LEVEL, seed=SEED, method=method)  # type: ignore[arg-type]
+        head = summary[summary["scope"] == "overall"].iloc[0]
         rows.append({"env": r["env"], "method": r["method"], "headline": r["headline"],
-                     "ci_lo": float(lo), "ci_hi": float(hi)})  # fmt: skip
+                     "ci_lo": float(head["ci_lo"]), "ci_hi": float(head["ci_hi"])})  # fmt: skip
     return pd.DataFrame(rows, columns=["env", "method", "headline", "ci_lo", "ci_hi"])
 
 

@@ -105,21 +105,20 @@ def _headline(rep: ExperimentReport) -> list[str]:
     # a method whose every ratio is below r_min has no IQM but still a P(improvement), which
     # compares mean returns: it is listed, not left out (a method that drives the returns
     # below r_min everywhere is the worst case, not a missing one)
-    undefined = {f"{r.algo}/{r.method}": {"p_improvement": r.p, "p_lo": r.p_lo, "p_hi": r.p_hi}
-                 for r in rep.improvement.itertuples() if f"{r.algo}/{r.method}" not in headline}  # fmt: skip
-    for key in sorted(headline.keys() | undefined.keys(), key=lambda k: tuple(k.split("/", 1))):
+    improvement = {f"{r.algo}/{r.method}": r for r in rep.improvement.itertuples()}
+    undefined = sorted(improvement.keys() - headline.keys())
+    for key in sorted(headline.keys() | improvement.keys(), key=lambda k: tuple(k.split("/", 1))):
         algo, method = key.split("/", 1)
-        h = headline.get(key) or undefined[key]
-        poi = "—"
-        if "p_improvement" in h:
-            poi = f"{h['p_improvement']:.2f} ({h['p_lo']:.2f} – {h['p_hi']:.2f})"
-        if key in undefined:
+        p = improvement.get(key)
+        poi = "—" if p is None else f"{p.p:.2f} ({p.p_lo:.2f} – {p.p_hi:.2f})"
+        h = headline.get(key)
+        if h is None:
             lines.append(f"| {algo} | {method} | undefined | — | 0 | {poi} |")
-            continue
-        lines.append(
-            f"| {algo} | {method} | {fmt_ratio(h['iqm'])} | {fmt_ratio(h['ci_lo'])} – {fmt_ratio(h['ci_hi'])} "
-            f"| {h['n_seeds']} | {poi} |"
-        )
+        else:
+            lines.append(
+                f"| {algo} | {method} | {fmt_ratio(h['iqm'])} | {fmt_ratio(h['ci_lo'])} – "
+                f"{fmt_ratio(h['ci_hi'])} | {h['n_seeds']} | {poi} |"
+            )
     lines += [
         "",
         "P(improvement): the share of seeds whose mean return calibration improves, averaged "
@@ -128,7 +127,7 @@ def _headline(rep: ExperimentReport) -> list[str]:
     if undefined:
         lines += [
             "",
-            f"undefined: every ratio of {', '.join(f'`{k}`' for k in sorted(undefined))} has a "
+            f"undefined: every ratio of {', '.join(f'`{k}`' for k in undefined)} has a "
             f"mean return at or below r_min = {rep.spec.r_min():g}, so it has no IQM "
             '(its returns: "Mean return per shift value" below).',
         ]
