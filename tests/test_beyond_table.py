@@ -26,7 +26,16 @@ def test_table_from_report_folders(tmp_path: Path) -> None:
     build = _build()
     shutil.copytree(THESIS, tmp_path / "beyond-cartpole")
     shutil.copytree(THESIS, tmp_path / "beyond-cartpole-randomised")  # the same agents
+    shutil.copytree(THESIS, tmp_path / "beyond-cartpole-randomised-30")  # a "-N": N seeds
+    shutil.copytree(THESIS, tmp_path / "beyond-cartpole-randomisedx")  # not a randomised run
     frame = build.main(tmp_path)
+    tagged = frame[frame["experiment"] == "beyond-cartpole-randomised-30"]
+    assert set(tagged["method"]) >= {"randomised (30 seeds)", "randomised (30 seeds) + cc-disc",
+                                     "randomised (30 seeds): cc-disc vs randomised"}  # fmt: skip
+    assert "beyond-cartpole-randomisedx" not in set(frame["experiment"])
+    lines = build.readme_tables(frame)["beyond-cartpole-randomised-30"].splitlines()
+    assert lines[2].startswith("| randomised DQN | plain DQN | 1.000 (")
+    frame = frame[frame["experiment"] != "beyond-cartpole-randomised-30"]
     summary = pd.read_csv(THESIS / "summary.csv")
     for method in ("cc-disc", "cc-nn"):
         want = summary[(summary["scope"] == "overall") & (summary["method"] == method)].iloc[0]
@@ -93,3 +102,33 @@ def test_a_method_below_r_min_everywhere_is_an_undefined_row_not_a_missing_one(c
     assert row.nominal_calibrated < 0 < row.nominal_uncalibrated and row.nominal_cost > 1
     tables = build.readme_tables(frame)
     assert "| CC-DISC, tree | undefined (every ratio below r_min) |" in tables["beyond-lunarlander"]
+
+
+def test_lunarlanders_unpaired_rows_leave_out_means_below_r_min(committed) -> None:
+    """Randomised against plain LunarLander agents: the plain agents' IQM is below r_min = 0 at
+    the weakest gravities, so those leave the grid; the headline is the mean of the per-shift
+    ratios of trimmed means over each group's kept seeds above r_min, recomputed here."""
+    from scipy.stats import trim_mean
+
+    _, frame = committed
+    folders = ROOT / "results" / "beyond"
+    row = frame[(frame["experiment"] == "beyond-lunarlander-randomised")
+                & (frame["method"] == "randomised")].iloc[0]  # fmt: skip
+
+    def kept_means(name: str) -> pd.DataFrame:
+        agents = pd.read_csv(folders / name / "agents.csv")
+        ev = pd.read_csv(folders / name / "evaluations.csv")
+        ev = ev[
+            ev["seed"].isin(agents.loc[agents["kept"], "seed"]) & (ev["method"] == "uncalibrated")
+        ]
+        return ev.pivot(index="seed", columns="shift_value", values="mean_return")
+
+    a, b = kept_means("beyond-lunarlander-randomised"), kept_means("beyond-lunarlander")
+    ratios = []
+    for g in b.columns:
+        xa, xb = a[g][a[g] > 0], b[g][b[g] > 0]
+        if len(xa) and len(xb):
+            ratios.append(trim_mean(xa, 0.25) / trim_mean(xb, 0.25))
+    assert trim_mean(b[-0.5], 0.25) < 0 < len(ratios) < len(b.columns) + 1
+    assert row["headline"] == pytest.approx(np.mean(ratios), rel=1e-12)
+    assert row["ci_lo"] <= row["headline"] <= row["ci_hi"] and row["n_seeds"] == len(a)

@@ -15,7 +15,8 @@ Rows of ``beyond.csv``, one per (env, method):
   and its paired P(improvement).
 - ``comparison = unpaired``: domain-randomised agents (uncalibrated or calibrated) against
   the plain agents uncalibrated; different agents, so ``ccalib.stats.unpaired_headline``
-  (its headline and rliable's unpaired P(improvement)) over the seeds each experiment kept.
+  (its headline and rliable's unpaired P(improvement)) over the seeds each experiment kept;
+  a mean return at or below r_min is left out, as in the paired reports (``below_r_min``).
 
 ``nominal_cost`` = (uncalibrated - calibrated) / |uncalibrated| of the mean return over kept
 seeds at the env's nominal parameter value (its evaluation episodes there): the share of
@@ -34,6 +35,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
+from matplotlib.ticker import LogFormatterSciNotation  # noqa: E402
 
 from ccalib import plots  # noqa: E402
 from ccalib.envs.specs import SHIFTS  # noqa: E402
@@ -46,6 +48,7 @@ ENVS = {"cartpole": "CartPole-v1", "mountaincar": "MountainCar-v0", "acrobot": "
 REPS, LEVEL, SEED = 50_000, 0.95, 0  # the experiments' report settings
 NOMINAL_RULE = "cc-disc-auto"  # the pre-declared nominal-only choice (docs: fallback: auto)
 MAX_NOMINAL_COST = 0.01
+RANDOMISED = re.compile(r"-randomised(?:-(\d+))?$")  # folder suffix; -75: the same spec, 75 seeds
 COLUMNS = ["env", "method", "comparison", "headline", "ci_lo", "ci_hi", "n_seeds",
            "p_improvement", "p_lo", "p_hi", "nominal_calibrated", "nominal_uncalibrated",
            "nominal_cost", "experiment"]  # fmt: skip
@@ -94,17 +97,20 @@ def _kept_means(folder: Path) -> pd.DataFrame:
     return ev.pivot_table(index=["method", "seed"], columns="shift_value", values="mean_return")
 
 
-def unpaired_rows(randomised: Path, plain: Path, env: str) -> list[dict]:
-    """Every policy of the randomised experiment against the plain agents, uncalibrated."""
+def unpaired_rows(randomised: Path, plain: Path, env: str, tag: str = "randomised") -> list[dict]:
+    """Every policy of the randomised experiment against the plain agents, uncalibrated
+    (methods named ``tag`` and ``tag + M``)."""
     r_min = float(_read(plain, "ratios.csv")["r_min"].iloc[0])
     dr, base = _kept_means(randomised), _kept_means(plain).loc["uncalibrated"]
     nominal = _nominal(env, base.columns.to_numpy())
     rows = []
     for method in dr.index.get_level_values("method").unique():
         mu = dr.loc[method][base.columns]
-        res = unpaired_headline(mu.to_numpy(), base.to_numpy(), r_min, reps=REPS, level=LEVEL,
-                                seed=SEED)  # fmt: skip
-        label = "randomised" if method == "uncalibrated" else f"randomised + {method}"
+        with warnings.catch_warnings():  # resamples drawing only seeds below r_min: dropped
+            warnings.simplefilter("ignore", RuntimeWarning)
+            res = unpaired_headline(mu.to_numpy(), base.to_numpy(), r_min, reps=REPS,
+                                    level=LEVEL, seed=SEED, below_r_min="omit")  # fmt: skip
+        label = tag if method == "uncalibrated" else f"{tag} + {method}"
         rows.append(_row(env, label, "unpaired", res.headline, res.ci_lo, res.ci_hi, len(mu),
                          (res.p_improvement, res.p_lo, res.p_hi), mu[nominal].mean(),
                          base[nominal].mean()))  # fmt: skip
@@ -145,11 +151,14 @@ def table(root: Path = HERE) -> pd.DataFrame:
         alpha = root / f"beyond-{short}-alpha"  # a sweep of alpha, its labels say which
         if (alpha / "summary.csv").is_file():
             add(alpha, paired_rows(alpha, env))
-        randomised = root / f"beyond-{short}-randomised"
-        if (randomised / "summary.csv").is_file():
-            add(randomised, [{**r, "method": f"randomised: {r['method']} vs randomised"}
+        for randomised in sorted(root.glob(f"beyond-{short}-randomised*")):
+            seeds = RANDOMISED.fullmatch(randomised.name.removeprefix(f"beyond-{short}"))
+            if seeds is None or not (randomised / "summary.csv").is_file():
+                continue
+            tag = f"randomised ({seeds[1]} seeds)" if seeds[1] else "randomised"  # -75: 75 seeds
+            add(randomised, [{**r, "method": f"{tag}: {r['method']} vs randomised"}
                              for r in paired_rows(randomised, env)])  # fmt: skip
-            add(randomised, unpaired_rows(randomised, plain, env))
+            add(randomised, unpaired_rows(randomised, plain, env, tag))
     return pd.DataFrame(rows, columns=COLUMNS)
 
 
@@ -198,6 +207,13 @@ def markdown(frame: pd.DataFrame) -> str:
     return "\n".join(lines) + "\n"
 
 
+class _Decimal(LogFormatterSciNotation):
+    """matplotlib's choice of which log ticks to label, each written as a decimal."""
+
+    def __call__(self, x: float, pos: int | None = None) -> str:
+        return f"{x:g}" if super().__call__(x, pos) else ""
+
+
 def draw(frame: pd.DataFrame, stem: Path) -> None:
     envs = list(frame["env"].unique())
     fig, axes = plt.subplots(
@@ -217,6 +233,8 @@ def draw(frame: pd.DataFrame, stem: Path) -> None:
             ax.text(0.03, yi, "undefined: all ratios below r_min", fontsize=6, va="center",
                     color="tab:red", transform=ax.get_yaxis_transform())  # fmt: skip
         ax.set_xscale("log")  # randomisation's ~7x beside calibration's 1-2x
+        ax.xaxis.set_major_formatter(_Decimal())  # "0.4", not "4 x 10^-1": they overlapped
+        ax.xaxis.set_minor_formatter(_Decimal(labelOnlyBase=False))
         ax.set_yticks(y, g["method"], fontsize=7)
         ax.set_title(env, fontsize=9)
         ax.set_xlabel("headline ratio (95 % CI)", fontsize=8)
@@ -275,8 +293,10 @@ def _ranked(g: pd.DataFrame, names: pd.Series, order: list[str]) -> pd.DataFrame
 def _randomised_lines(g: pd.DataFrame) -> list[str]:
     """Rows against plain DQN (unpaired) first, then against the randomised agents (paired);
     :data:`POLICIES` order within each, the uncalibrated agents first."""
-    # table()'s names: "randomised", "randomised + M" (unpaired), "randomised: M vs randomised"
-    inner = g["method"].str.replace(r"^randomised(: | \+ )?| vs randomised$", "", regex=True)
+    # table()'s names: "randomised", "randomised + M" (unpaired), "randomised: M vs randomised",
+    # "randomised" possibly tagged "randomised (75 seeds)"
+    inner = g["method"].str.replace(r"^randomised( \(\d+ seeds\))?(: | \+ )?| vs randomised$",
+                                    "", regex=True)  # fmt: skip
     g = _ranked(g.assign(_inner=inner), inner, ["", *POLICIES])
     g = g.sort_values("comparison", key=lambda c: c != "unpaired", kind="stable")
     lines = []
@@ -295,7 +315,7 @@ def readme_tables(frame: pd.DataFrame) -> dict[str, str]:
     head = "| headline (95 % CI) | P(improvement) | nominal return | nominal cost |"
     tables = {}
     for name, g in frame.groupby("experiment", sort=False):
-        if str(name).endswith("-randomised"):
+        if RANDOMISED.search(str(name)):
             lines = [f"| policy | vs {head}", "|---|---|---|---|---|---|", *_randomised_lines(g)]
         else:
             labels = EMBEDDING_LABELS if str(name).endswith("-embedding") else LABELS
