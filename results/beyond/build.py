@@ -202,7 +202,9 @@ def markdown(frame: pd.DataFrame) -> str:
     for env in frame["env"].unique():
         here = frame[frame["env"] == env]
         rule = _cell(here[here["method"] == NOMINAL_RULE])
-        randomised = _cell(here[here["method"] == "randomised"])
+        runs = here[here["method"].str.fullmatch(r"randomised( \(\d+ seeds\))?")]
+        runs = runs.sort_values("n_seeds", ascending=False, kind="stable")  # the most kept seeds
+        randomised = _cell(runs) + ("" if runs.empty else f", {runs['n_seeds'].iloc[0]} kept seeds")
         lines.append(f"| {env.split('-')[0]} | {rule} | {pick(frame, env)} | {randomised} |")
     return "\n".join(lines) + "\n"
 
