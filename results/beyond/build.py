@@ -49,6 +49,7 @@ REPS, LEVEL, SEED = 50_000, 0.95, 0  # the experiments' report settings
 NOMINAL_RULE = "cc-disc-auto"  # the pre-declared nominal-only choice (docs: fallback: auto)
 MAX_NOMINAL_COST = 0.01
 RANDOMISED = re.compile(r"-randomised(?:-(\d+))?$")  # folder suffix; -75: the same spec, 75 seeds
+RUN = r"randomised(?: \(\d+ seeds\))?"  # table()'s name of a randomised run's agents
 COLUMNS = ["env", "method", "comparison", "headline", "ci_lo", "ci_hi", "n_seeds",
            "p_improvement", "p_lo", "p_hi", "nominal_calibrated", "nominal_uncalibrated",
            "nominal_cost", "experiment"]  # fmt: skip
@@ -202,7 +203,7 @@ def markdown(frame: pd.DataFrame) -> str:
     for env in frame["env"].unique():
         here = frame[frame["env"] == env]
         rule = _cell(here[here["method"] == NOMINAL_RULE])
-        runs = here[here["method"].str.fullmatch(r"randomised( \(\d+ seeds\))?")]
+        runs = here[here["method"].str.fullmatch(RUN)]
         runs = runs.sort_values("n_seeds", ascending=False, kind="stable")  # the most kept seeds
         randomised = _cell(runs) + ("" if runs.empty else f", {runs['n_seeds'].iloc[0]} kept seeds")
         lines.append(f"| {env.split('-')[0]} | {rule} | {pick(frame, env)} | {randomised} |")
@@ -297,8 +298,7 @@ def _randomised_lines(g: pd.DataFrame) -> list[str]:
     :data:`POLICIES` order within each, the uncalibrated agents first."""
     # table()'s names: "randomised", "randomised + M" (unpaired), "randomised: M vs randomised",
     # "randomised" possibly tagged "randomised (75 seeds)"
-    inner = g["method"].str.replace(r"^randomised( \(\d+ seeds\))?(: | \+ )?| vs randomised$",
-                                    "", regex=True)  # fmt: skip
+    inner = g["method"].str.replace(rf"^{RUN}(: | \+ )?| vs randomised$", "", regex=True)
     g = _ranked(g.assign(_inner=inner), inner, ["", *POLICIES])
     g = g.sort_values("comparison", key=lambda c: c != "unpaired", kind="stable")
     lines = []
