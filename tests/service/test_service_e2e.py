@@ -14,7 +14,7 @@ import pytest
 from sqlalchemy import select
 from tiny_spec import TINY_SPEC
 
-from service.models import Evaluation, Job
+from service.models import Agent, Evaluation, Job
 from service.queries import ratios_frame
 from service.report import build_report, write_report
 from service.scheduler import Driver
@@ -51,6 +51,7 @@ def test_tiny_experiment_end_to_end(first_run: dict[str, Any], tmp_path: Path) -
     with store.session() as s:
         evals = list(s.scalars(select(Evaluation)))
         jobs = {j.key: j for j in s.scalars(select(Job))}
+        trained = {a.job_key: a.train_seconds for a in s.scalars(select(Agent))}
     assert len(evals) == 12 and all(j.status == "done" for j in jobs.values())
     for e in evals:  # the stored mean is the mean of the per-episode returns artefact
         stored = np.load(ws.artefacts().path(e.returns_uri))
@@ -79,7 +80,7 @@ def test_tiny_experiment_end_to_end(first_run: dict[str, Any], tmp_path: Path) -
     )
     for r in runs:
         assert jobs[r.data.tags["ccalib.job_key"]].kind == r.data.tags["ccalib.kind"]
-    assert_runs_span_their_jobs(runs, jobs)
+    assert_runs_span_their_jobs(runs, jobs, trained)
     # the training-runs kind, not GenAI (the UI test checks the page a browser shows)
     assert exp.tags["mlflow.experimentKind"] == "custom_model_development"
     agent_run = by_kind["train"][0]
@@ -166,9 +167,12 @@ def test_tiny_experiment_end_to_end(first_run: dict[str, Any], tmp_path: Path) -
     assert {"report/report.md", "report/report.html", "report/ratio-dqn.png"} <= logged
 
 
-def assert_runs_span_their_jobs(runs: list[Any], jobs: dict[str, Job]) -> None:
+def assert_runs_span_their_jobs(
+    runs: list[Any], jobs: dict[str, Job], trained: dict[str, float]
+) -> None:
     """Each job's run starts and ends when its job did (ms since the epoch of the naive UTC
-    ``jobs`` times), and names the Ray node and worker process that ran it."""
+    ``jobs`` times), and names the Ray node and worker process that ran it; a train run spans
+    its training (``trained``: train job key -> the agent's measured train seconds)."""
     epoch = datetime(1970, 1, 1)
     for r in runs:
         job = jobs[r.data.tags["ccalib.job_key"]]
@@ -179,7 +183,10 @@ def assert_runs_span_their_jobs(runs: list[Any], jobs: dict[str, Job]) -> None:
         assert r.data.tags["ccalib.ray_node_id"] == job.node_id and job.node_id
         assert r.data.tags["ccalib.worker_pid"] == str(job.worker_pid) and job.worker_pid
     train = [r for r in runs if r.data.tags["ccalib.kind"] == "train"]
-    assert all(r.info.end_time - r.info.start_time > 1000 for r in train)  # training, not logging
+    assert len(train) == len(trained)
+    for r in train:  # training, not only logging (a fixed 1 s failed on a fast machine)
+        spent = trained[r.data.tags["ccalib.job_key"]]
+        assert spent > 0 and r.info.end_time - r.info.start_time >= 1000 * spent - 1
 
 
 def assert_report_html(folder: Path) -> None:
