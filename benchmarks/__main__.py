@@ -17,6 +17,7 @@ BENCHMARKS = [
     "bench_stats",
     "bench_calibration",
     "bench_knn",
+    "bench_ccnn",
     "bench_evaluation",
     "bench_training",
     "bench_scheduler",

@@ -14,6 +14,7 @@ repetitions.
 
 from __future__ import annotations
 
+import copy
 import os
 import platform
 import time
@@ -27,7 +28,7 @@ import torch
 from benchmarks.report import main_one_thread, publish
 from ccalib.calibration import CCNN, CCDisc, Transitions
 from ccalib.calibration.ccnn import EMBEDDING_INDEX
-from ccalib.calibration.knn import DEFAULT_INDEX, INDEXES, ActionGroupedCKDTree, ScipyCKDTree
+from ccalib.calibration.knn import DEFAULT_INDEX, INDEXES
 
 ENVS = {  # env id -> (obs_dim, n_actions), checked against the env below
     "CartPole-v1": (4, 2),
@@ -115,8 +116,9 @@ def selection_table(data, batches: tuple[int, ...], reps: int) -> list[str]:
     machine noise); the end-to-end calibrated selection times are listed beside it."""
     rows = [
         "| env | batch | DQN µs | CC-DISC offsets µs | CC-DISC overhead | DQN + CC-DISC µs | "
-        "naive CC-DISC select µs | CC-NN offsets µs | CC-NN overhead | DQN + CC-NN µs |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "naive CC-DISC select µs | CC-NN offsets µs | CC-NN overhead | DQN + CC-NN µs | "
+        "CC-NN offsets via cKDTree µs | compiled speed-up |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for env_id, (t, q_fn, disc, nn) in data.items():
         rng = np.random.default_rng(1)
@@ -131,6 +133,7 @@ def selection_table(data, batches: tuple[int, ...], reps: int) -> list[str]:
                 "disc_only": lambda o=obs, c=disc: c.offsets(o),
                 "nn": lambda o=obs, q=q_fn, c=nn: np.argmax(q(o) - c.offsets(o), axis=1),
                 "nn_only": lambda o=obs, c=nn: c.offsets(o),
+                "nn_ckdtree": lambda o=obs, c=ckdtree_path(nn): c.offsets(o),
             }
             if b <= 250:
                 fns["naive"] = lambda o=obs, q=q_fn, c=disc, tb=table: naive_ccdisc_select(
@@ -142,7 +145,8 @@ def selection_table(data, batches: tuple[int, ...], reps: int) -> list[str]:
                 f"| {env_id} | {b} | {us['dqn']} | {us['disc_only']} | "
                 f"{100 * m['disc_only'] / m['dqn']:+.1f} % | {us['disc']} | "
                 f"{us.get('naive', '—')} | {us['nn_only']} | "
-                f"{100 * m['nn_only'] / m['dqn']:+.0f} % | {us['nn']} |"
+                f"{100 * m['nn_only'] / m['dqn']:+.0f} % | {us['nn']} | {us['nn_ckdtree']} | "
+                f"{m['nn_ckdtree'] / m['nn_only']:.2f}× |"
             )
     return rows
 
@@ -238,44 +242,46 @@ def action_feature_workloads(data) -> list[tuple[str, Transitions, Callable, np.
 
 
 def action_feature_table(workloads, reps: int) -> list[str]:
-    """CC-NN's action-as-feature search (the thesis code's geometry, ledger step 0 settings:
-    k 25, cut-off quantile 0.99): one state tree per action (ccalib) against the joint
-    [state, action] tree queried once per action (the naive baseline), on batches of 64
-    states (the evaluation pool), every action; thread-CPU medians, same run."""
+    """CC-NN's action-as-feature look-ups (the thesis code's geometry, ledger step 0 settings:
+    k 25, cut-off quantile 0.99): the joint [state, action] cKDTree queried once per action
+    (the baseline) against ccalib's compiled tree over the same points
+    (``ccalib.calibration.kdtree``), offsets of every action for batches of 64 states (the
+    evaluation pool); thread-CPU medians, same run."""
     rows = [
-        "| workload | joint tree µs / batch | per-action trees µs / batch | speed-up | "
-        "same neighbours and distances |",
+        "| workload | joint cKDTree µs / batch | compiled tree µs / batch | speed-up | "
+        "same offsets and fallbacks |",
         "|---|---|---|---|---|",
     ]
     for label, t, q_fn, probes in workloads:
         nn = CCNN(alpha=0.1, k=25, max_distance_quantile=0.99, action_as_feature=True)
         nn.fit(t, q_fn, 0.99)
-        coords = nn.action_coords()
-        joint = ScipyCKDTree(np.column_stack([nn.points_, coords[nn.point_actions_]]))
-        grouped = ActionGroupedCKDTree(nn.points_, nn.point_actions_, coords)
-        z = (probes - nn.mean_) / nn.std_
-        radius = float(nn.cutoffs_[0])
-
-        def joint_search(z=z, joint=joint, coords=coords, radius=radius):
-            return [
-                joint.query_within(np.column_stack([z, np.full(len(z), c)]), 25, radius)
-                for c in coords
-            ]
-
+        joint = ckdtree_path(nn)
         m = interleaved_medians(
             {
-                "joint": joint_search,
-                "grouped": lambda g=grouped, z=z, r=radius: g.query_within(z, 25, r),
+                "joint": lambda c=joint, p=probes: c.offsets_with_fallback(p),
+                "compiled": lambda c=nn, p=probes: c.offsets_with_fallback(p),
             },
             reps,
         )
-        want = np.stack([d for d, _ in joint_search()], axis=1)
-        same = np.array_equal(np.sort(grouped.query_within(z, 25, radius)[0], axis=2), want)
+        same = all(
+            np.array_equal(x, y)
+            for x, y in zip(
+                joint.offsets_with_fallback(probes), nn.offsets_with_fallback(probes), strict=True
+            )
+        )
         rows.append(
-            f"| {label} | {m['joint'] * 1e6:.0f} | {m['grouped'] * 1e6:.0f} | "
-            f"{m['joint'] / m['grouped']:.2f}× | {'yes' if same else 'NO'} |"
+            f"| {label} | {m['joint'] * 1e6:.0f} | {m['compiled'] * 1e6:.0f} | "
+            f"{m['joint'] / m['compiled']:.2f}× | {'yes' if same else 'NO'} |"
         )
     return rows
+
+
+def ckdtree_path(nn: CCNN) -> CCNN:
+    """The fitted ``nn`` answering through its cKDTree indexes, as before the compiled tree
+    (the baseline the benchmarks compare with; the same answers, bit for bit)."""
+    ref = copy.copy(nn)
+    ref._trees = None
+    return ref
 
 
 def memory_table(data) -> list[str]:
@@ -324,8 +330,10 @@ def run(quick: bool) -> None:
         "",
         "DQN = [256, 256] MLP forward + argmax. CC-DISC: alpha 0.01, 6 bins, min/max 50/500. "
         "CC-NN: alpha 0.1, k 50, cut-off quantile 0.9, default index (`auto` = "
-        f"`{DEFAULT_INDEX}`, chosen from the index table). Overhead = offsets time / DQN time. "
-        "Naive CC-DISC: forward pass + per-state, per-action Python dict lookups. "
+        f"`{DEFAULT_INDEX}`, chosen from the index table; its look-ups answered by the compiled "
+        "tree, `ccalib.calibration.kdtree`). Overhead = offsets time / DQN time. CC-NN via "
+        "cKDTree: the same calibrator answering through scipy's bounded search (the same "
+        "offsets, bit for bit), in the same run. Naive CC-DISC: forward pass + per-state, per-action Python dict lookups. "
         "Targets (docs/architecture.md, performance): CC-DISC <= +10 %, CC-NN <= +100 % on batched selection.",
         "",
     ]
@@ -352,8 +360,8 @@ def run(quick: bool) -> None:
         "## CC-NN with the action as a feature (the thesis code's geometry)",
         "",
         "k 25, cut-off quantile 0.99 (ledger step 0), batches of 64 states, all actions. "
-        "Baseline: the joint [state, action] cKDTree, one query per action; ccalib: one state "
-        "tree per action, one query per tree for every action (`ActionGroupedCKDTree`).",
+        "Baseline: the joint [state, action] cKDTree, one query per action; ccalib: the "
+        "compiled tree over the same points (`ccalib.calibration.kdtree`).",
         "",
     ]
     lines += action_feature_table(action_feature_workloads(data), reps)

@@ -7,7 +7,7 @@ and the trained benchmark agents (``benchmarks.agents``: CartPole, LunarLander) 
 their own nominal transitions, queried with the states they visit at the ends of the thesis
 shift grid and at the nominal value (where the evaluation spends its time). Two CC-NN settings:
 ccalib's (one tree per action, k 50, cut-off quantile 0.9) and the thesis code's (the action as
-a feature, one state tree per action value, k 25, cut-off 0.99). Batches of 64 states (the
+a feature, one joint [state, action] tree queried once per action, k 25, cut-off 0.99). Batches of 64 states (the
 evaluation pool), every action; thread-CPU medians of interleaved repetitions; the answers
 (distances and row numbers, in order) of the two trees are compared in full.
 
@@ -16,7 +16,6 @@ evaluation pool), every action; thread-CPU medians of interleaved repetitions; t
 
 from __future__ import annotations
 
-import copy
 import os
 import platform
 from pathlib import Path
@@ -101,25 +100,29 @@ def table(items, reps: int) -> list[str]:
 
         feat = CCNN(alpha=0.1, k=25, max_distance_quantile=0.99, action_as_feature=True)
         feat.fit(t, q_fn, 0.99)
-        grouped = feat._grouped
-        baseline = copy.copy(grouped)
-        baseline.trees = [None if tr is None else cKDTree(tr.data) for tr in grouped.trees]
+        ours, default, bounds = per_action_pair(feat)  # the joint [state, action] tree
+        coords = feat.action_coords()
         zs = [(b - feat.mean_) / feat.std_ for b in batches]
-        radius = float(feat.cutoffs_[0])
 
-        def grouped_search(g, zs=zs, radius=radius):
-            return [g.query_within(z, 25, radius) for z in zs]
+        def joint_search(trees, zs=zs, bound=bounds[0], coords=coords):
+            return [
+                trees[0].query(
+                    np.column_stack([z, np.full(len(z), c)]),
+                    k=25,
+                    workers=1,
+                    distance_upper_bound=bound,
+                )
+                for z in zs
+                for c in coords
+            ]
 
         m = interleaved_medians(
-            {
-                "default": lambda b=baseline: grouped_search(b),
-                "ours": lambda g=grouped: grouped_search(g),
-            },
+            {"default": lambda d=default: joint_search(d), "ours": lambda o=ours: joint_search(o)},
             reps,
         )
         same = all(
             np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1])
-            for a, b in zip(grouped_search(baseline), grouped_search(grouped), strict=True)
+            for a, b in zip(joint_search(default), joint_search(ours), strict=True)
         )
         rows.append(row(label, "action as a feature, k 25, cut-off 0.99", m, len(zs), same))
     return rows

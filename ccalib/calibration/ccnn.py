@@ -61,8 +61,8 @@ from ccalib.calibration.fallback import (
     check_fallback,
     rule_value,
 )
+from ccalib.calibration.kdtree import StateTree
 from ccalib.calibration.knn import (
-    ActionGroupedCKDTree,
     KNNIndex,
     make_index,
     query_excluding_self,
@@ -201,6 +201,9 @@ class CCNN(BaseCalibrator):
         self._rank, small = (int(v) for v in conformal_rank(self.k, self.alpha, self.quantile))
         self.small_sets_ = bool(small)
         self._indexes: list[KNNIndex | None] = []
+        # cKDTree's answers come from the compiled tree (kdtree.py): the same, searched faster
+        compiled = resolve_index(self._index_kind()) == "ckdtree"
+        self._trees: list[StateTree | None] | None = [] if compiled else None
         self._rows = self._groups()
         scores = winsorised(self.point_scores_, self.winsorise)  # (N,); a copy when 0
         self._group_scores = [scores[rows] for rows in self._rows]
@@ -216,9 +219,13 @@ class CCNN(BaseCalibrator):
                         "sparse_actions='fallback'"
                     )
                 self._indexes.append(None)
+                if self._trees is not None:
+                    self._trees.append(None)
                 continue
             feats = self._features(self.points_[rows], self.point_actions_[rows])
             index = make_index(self._index_kind(), feats)
+            if self._trees is not None:
+                self._trees.append(StateTree(feats, self._group_scores[g]))
             dist, idx = query_excluding_self(index, feats, self.k)
             self.cutoffs_[g] = np.quantile(dist.max(axis=1), self.max_distance_quantile)
             point_offsets.append(_neighbour_quantile(self._group_scores[g][idx], self._rank))
@@ -229,7 +236,6 @@ class CCNN(BaseCalibrator):
                 f"k={self.k} needs at least k + 1 = {self.k + 1} points for some action, but "
                 f"no action has that many ({sizes}); lower k or collect more transitions"
             )
-        self._grouped = self._grouped_search()
         self.n_point_sets_ = int(sum(p.size for p in point_offsets))
         self.point_offsets_ = np.concatenate(point_offsets)
         if self.fallback == "max_score":  # ccnn.py#L163: fallback_value = scores.max()
@@ -240,15 +246,6 @@ class CCNN(BaseCalibrator):
         self.fallback_base_ = self.fallback_  # the "max" rule's value under "auto"
         if self.fallback_auto_ is not None:  # restored: the selected value
             self.fallback_ = float(self.fallback_auto_["chosen"])
-
-    def _grouped_search(self) -> ActionGroupedCKDTree | None:
-        """With the action as a feature and cKDTree: the same neighbours from one state tree
-        per action, one query per tree for all actions' queries (1.39x on a trained
-        LunarLander DQN's states, benchmarks/results/calibration.md); the fit's self-queries
-        above keep the joint tree."""
-        if not self.action_as_feature or resolve_index(self._index_kind()) != "ckdtree":
-            return None
-        return ActionGroupedCKDTree(self.points_, self.point_actions_, self.action_coords())
 
     def action_coords(self) -> np.ndarray:
         """(n_actions,) each action's standardised coordinate under ``action_as_feature``."""
@@ -276,18 +273,24 @@ class CCNN(BaseCalibrator):
         b = z.shape[0]
         out = np.full((b, self.n_actions), self.fallback_)
         mask = np.ones((b, self.n_actions), dtype=bool)
-        grouped = None
-        if self._grouped is not None and b > 0:  # every action's neighbours at once
-            grouped = self._grouped.query_within(z, self.k, self.cutoffs_[0])
+        if b == 0:
+            return out, mask
+        if self._trees is not None:  # the compiled search: cKDTree's answer
+            for a in range(self.n_actions):
+                g = 0 if self.action_as_feature else a
+                tree = self._trees[g]
+                if tree is not None:
+                    out[:, a], mask[:, a] = tree.offsets(
+                        self._features(z, a), self.k, self._rank, self.cutoffs_[g], self.fallback_
+                    )
+            return out, mask
         for a in range(self.n_actions):
             g = 0 if self.action_as_feature else a
             index = self._indexes[g]
-            if index is None or b == 0:
+            if index is None:
                 continue
-            if grouped is not None:
-                dist, idx = grouped[0][:, a], grouped[1][:, a]
-            else:  # a search bounded by the cut-off: beyond it means the fallback anyway
-                dist, idx = index.query_within(self._features(z, a), self.k, self.cutoffs_[g])
+            # a search bounded by the cut-off: beyond it means the fallback anyway
+            dist, idx = index.query_within(self._features(z, a), self.k, self.cutoffs_[g])
             far = dist.max(axis=1) > self.cutoffs_[g]  # inf (beyond the cut-off) is far too
             if (~far).any():
                 scores = self._group_scores[g][idx[~far]]

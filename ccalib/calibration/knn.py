@@ -122,7 +122,7 @@ def ckdtree_sqdist(diff: np.ndarray) -> np.ndarray:
     """(..., d) coordinate differences -> (...) squared Euclidean distances, summed in the order
     of scipy's ``sqeuclidean_distance_double`` (``scipy/spatial/ckdtree/src/distance.h``: four
     accumulators over whole blocks of four dimensions, then the remaining dimensions one by
-    one), so they equal cKDTree's bit for bit (tests/calibration/test_knn_grouped.py)."""
+    one), so they equal cKDTree's bit for bit (tests/calibration/test_kdtree.py)."""
     sq = diff * diff
     n = sq.shape[-1]
     blocks = n - n % 4
@@ -136,101 +136,6 @@ def ckdtree_sqdist(diff: np.ndarray) -> np.ndarray:
     for j in range(blocks, n):
         s = s + sq[..., j]
     return s
-
-
-class ActionGroupedCKDTree:
-    """The k nearest neighbours in [state, action coordinate] space (CC-NN with
-    ``action_as_feature``) from one cKDTree per action value over the states alone.
-
-    Within one action value the action term of the distance is a constant, so the joint k
-    nearest points of that value are among its k nearest states: one state query per action
-    value serves the queries of every action (``n_actions`` joint queries before), and an
-    action value whose coordinate lies beyond the radius is never a candidate. Joint
-    distances are summed in cKDTree's order, so the neighbours and their distances are the
-    joint cKDTree search's, bit for bit (ties at the k-th distance aside).
-    """
-
-    def __init__(self, states: np.ndarray, actions: np.ndarray, coords: np.ndarray) -> None:
-        self.states = np.asarray(states, dtype=np.float64)
-        self.coords = np.asarray(coords, dtype=np.float64)  # (n_actions,) action coordinates
-        self.rows = [np.flatnonzero(actions == a) for a in range(self.coords.size)]
-        self.trees = [ckdtree(self.states[r]) if r.size else None for r in self.rows]
-        self.n = self.states.shape[0]
-        # cKDTree's joint sum is the state sum + the action term unless the action dimension
-        # starts a new block of four (state dims 3, 7, ...): then it is summed afresh
-        self.prefix = self.states.shape[1] % 4 != 3
-        self.action_terms = (self.coords[:, None] - self.coords[None, :]) ** 2  # (A, A)
-
-    def query_within(self, z: np.ndarray, k: int, radius: float) -> tuple[np.ndarray, np.ndarray]:
-        """(B, d) states, k, radius -> (B, n_actions, k) distances, inf beyond ``radius``
-        (ascending not guaranteed), and row numbers (``n`` there) of every (state, action)
-        query: :meth:`ScipyCKDTree.query_within` of ``[z, coords[a]]``, for every a."""
-        b, n_actions = z.shape[0], self.coords.size
-        bound = inclusive_bound(radius)
-        bound_sq = bound * bound  # cKDTree keeps a point at squared distance < bound**2
-        # the state sum is at most the joint one when it is its prefix; else leave a margin
-        state_bound = bound if self.prefix or not np.isfinite(bound) else bound * (1 + 1e-9)
-        found: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # group -> (B, kq) dist, rows
-        for g, (rows, tree) in enumerate(zip(self.rows, self.trees, strict=True)):
-            if tree is None:
-                continue
-            kq = min(k, rows.size)
-            d, i = tree.query(z, k=kq, workers=1, distance_upper_bound=state_bound)
-            d, i = d.reshape(b, kq), i.reshape(b, kq)
-            found[g] = d, np.where(i < rows.size, rows[np.minimum(i, rows.size - 1)], self.n)
-        dist = np.full((b, n_actions, k), np.inf)
-        idx = np.full((b, n_actions, k), self.n, dtype=np.int64)
-        term = self.action_terms
-        for a in range(n_actions):
-            groups = [g for g in found if term[a, g] < bound_sq]  # the others are too far
-            need = np.ones(b, dtype=bool)  # rows whose neighbours may span action values
-            if self.prefix and a in found:  # the tree's own answer, unless others come closer
-                d, r = found[a]
-                dist[:, a, : d.shape[1]], idx[:, a, : r.shape[1]] = d, r
-                kth_sq = d[:, -1] ** 2 if d.shape[1] == k else np.full(b, np.inf)
-                closest = [found[g][0][:, 0] ** 2 + term[a, g] for g in groups if g != a]
-                # margin: these squares are rounded; a candidate this close is merged exactly
-                need = np.zeros(b, dtype=bool)
-                for sq0 in closest:
-                    need |= sq0 * (1 - 1e-9) <= kth_sq
-            if groups and need.any():
-                sel = np.flatnonzero(need)
-                dist[sel, a], idx[sel, a] = self._merge(z[sel], a, groups, found, sel, k, bound_sq)
-        return dist, idx
-
-    def _merge(
-        self,
-        z: np.ndarray,
-        a: int,
-        groups: list[int],
-        found: dict[int, tuple[np.ndarray, np.ndarray]],
-        sel: np.ndarray,
-        k: int,
-        bound_sq: float,
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """(S, k) joint distances and rows for action ``a`` of the rows ``sel``: the k
-        nearest of the candidates of ``groups``, their distances summed as cKDTree sums."""
-        rows = np.concatenate([found[g][1][sel] for g in groups], axis=1)  # (S, C)
-        delta = np.concatenate(
-            [np.full(found[g][1].shape[1], self.coords[a] - self.coords[g]) for g in groups]
-        )
-        present = rows < self.n
-        diff = z[:, None, :] - self.states[np.where(present, rows, 0)]  # (S, C, d)
-        if self.prefix:  # the joint sum is the state sum + the action term
-            sq = ckdtree_sqdist(diff) + delta**2
-        else:
-            action = np.broadcast_to(delta[None, :, None], (*rows.shape, 1))
-            sq = ckdtree_sqdist(np.concatenate([diff, action], axis=2))
-        sq = np.where(present, sq, np.inf)
-        if sq.shape[1] > k:
-            nearest = np.argpartition(sq, k - 1, axis=1)[:, :k]
-            sq, rows = np.take_along_axis(sq, nearest, 1), np.take_along_axis(rows, nearest, 1)
-        elif sq.shape[1] < k:  # fewer candidates than k: padded as cKDTree pads
-            pad = ((0, 0), (0, k - sq.shape[1]))
-            sq = np.pad(sq, pad, constant_values=np.inf)
-            rows = np.pad(rows, pad, constant_values=self.n)
-        keep = sq < bound_sq
-        return np.where(keep, np.sqrt(sq), np.inf), np.where(keep, rows, self.n)
 
 
 class FaissFlat(_FullSearch):

@@ -1,0 +1,158 @@
+"""CC-NN's look-ups on trained agents: the compiled tree against cKDTree and a per-state search.
+
+Per env, the thesis-preset DQN (``benchmarks.agents``, seed 0) calibrated on 10,000 of its own
+nominal transitions (``ccalib.fit.fit_calibrator``: CC-NN alpha 0.1, cut-off quantile 0.9,
+k 50 and the thesis code's k 25). Queries: the states the agent visits at the nominal value
+and at both ends of the thesis shift grid, in batches of 250. Per batch, in the same run:
+the DQN forward + argmax; CC-NN's offsets for every action through the compiled tree
+(``ccalib.calibration.kdtree``, the default); through scipy's cKDTree, batched (the previous
+default, the same answers bit for bit); and naively, one cKDTree search per state. Then whole
+evaluation jobs (``evaluate_q_policies`` on the nominal value and the grid ends): uncalibrated,
+CC-NN through cKDTree, CC-NN compiled, checked to return identical returns, lengths and
+fallback fractions. Thread-CPU medians of interleaved repetitions.
+
+    .venv/bin/python -m benchmarks.bench_ccnn [--quick]
+"""
+
+from __future__ import annotations
+
+import os
+import platform
+import time
+from pathlib import Path
+
+import numpy as np
+
+from benchmarks.bench_calibration import ckdtree_path, interleaved_medians
+from benchmarks.report import main_one_thread, publish
+from ccalib.calibration import CCNN, collect_transitions
+from ccalib.envs import SHIFTS, thesis_grid
+from ccalib.evaluation import evaluate_q_policies
+from ccalib.fit import fit_calibrator
+
+RESULTS = Path(__file__).parent / "results" / "ccnn.md"
+ENV_IDS = ("CartPole-v1", "MountainCar-v0", "Acrobot-v1", "LunarLander-v3")
+BATCH = 250
+
+
+def shift_values(env_id: str) -> list[float]:
+    """The nominal value and both ends of the thesis grid."""
+    grid = thesis_grid(env_id)
+    return [SHIFTS[env_id].nominal, float(grid[0]), float(grid[-1])]
+
+
+def per_state(cal: CCNN, obs: np.ndarray) -> None:
+    """The naive baseline: one search per state."""
+    for i in range(obs.shape[0]):
+        cal.offsets_with_fallback(obs[i : i + 1])
+
+
+def lookup_rows(env_id: str, agent, k: int, reps: int, quick: bool) -> list[str]:
+    q_fn = agent.q_fn()
+    cal = CCNN(alpha=0.1, k=k, max_distance_quantile=0.9)
+    fit_calibrator(cal, agent, env_id, n_transitions=10_000, seed=0, gamma=agent.model.gamma)
+    ref = ckdtree_path(cal)
+    rows = []
+    for value in shift_values(env_id):
+        obs = collect_transitions(q_fn, env_id, BATCH, seed=1, **{SHIFTS[env_id].param: value}).obs
+        same = all(
+            np.array_equal(x, y)
+            for x, y in zip(
+                cal.offsets_with_fallback(obs), ref.offsets_with_fallback(obs), strict=True
+            )
+        )
+        fns = {
+            "dqn": lambda o=obs: np.argmax(q_fn(o), axis=1),
+            "compiled": lambda o=obs: cal.offsets_with_fallback(o),
+            "ckdtree": lambda o=obs: ref.offsets_with_fallback(o),
+        }
+        if not quick:
+            fns["naive"] = lambda o=obs: per_state(ref, o)
+        m = interleaved_medians(fns, reps)
+        fb = float(cal.offsets_with_fallback(obs)[1].mean())
+        naive = f"{m['naive'] * 1e6:.0f}" if "naive" in m else "—"
+        rows.append(
+            f"| {env_id} | {k} | {value:g} | {fb:.2f} | {m['dqn'] * 1e6:.0f} | "
+            f"{m['compiled'] * 1e6:.0f} | {100 * m['compiled'] / m['dqn']:+.0f} % | "
+            f"{m['ckdtree'] * 1e6:.0f} | {100 * m['ckdtree'] / m['dqn']:+.0f} % | {naive} | "
+            f"{m['ckdtree'] / m['compiled']:.2f}× | {'yes' if same else 'NO'} |"
+        )
+    return rows
+
+
+def job_row(env_id: str, agent, episodes: int) -> str:
+    q_fn = agent.q_fn()
+    cal = CCNN(alpha=0.1, k=50, max_distance_quantile=0.9)
+    fit_calibrator(cal, agent, env_id, n_transitions=10_000, seed=0, gamma=agent.model.gamma)
+    policies = {"plain": None, "ckdtree": ckdtree_path(cal), "compiled": cal}
+    seconds, results = {}, {}
+    for name, c in policies.items():
+        t0 = time.thread_time()
+        out = evaluate_q_policies(
+            q_fn, {name: c}, env_id, SHIFTS[env_id].param, shift_values(env_id), episodes, seed=0
+        )
+        seconds[name] = time.thread_time() - t0
+        results[name] = out[name]
+    a, b = results["ckdtree"], results["compiled"]
+    same = all(
+        np.array_equal(getattr(a, f), getattr(b, f)) for f in ("returns", "lengths", "fallback")
+    )
+    return (
+        f"| {env_id} | {3 * episodes} | {seconds['plain']:.1f} | {seconds['ckdtree']:.1f} | "
+        f"{seconds['ckdtree'] / seconds['plain']:.1f}× | {seconds['compiled']:.1f} | "
+        f"{seconds['compiled'] / seconds['plain']:.1f}× | {'yes' if same else 'NO'} |"
+    )
+
+
+def main() -> None:
+    main_one_thread(__doc__, "short run: k 50 only, fewer repetitions and episodes, no naive", run)
+
+
+def run(quick: bool) -> None:
+    from benchmarks.agents import trained_agent
+
+    reps, episodes = (5, 5) if quick else (15, 25)
+    load = os.getloadavg()[0]
+    lines = [
+        "# CC-NN look-ups on trained agents",
+        "",
+        f"`python -m benchmarks.bench_ccnn{' --quick' if quick else ''}` — "
+        f"{platform.processor() or platform.machine()}, load average at start {load:.1f} on "
+        f"{os.cpu_count()} cores (shared machine: absolute times are noisy, the columns of a "
+        f"row are interleaved); thread-CPU medians of {reps} repetitions; torch and BLAS on "
+        "one thread.",
+        "",
+        "## Offsets of every action for a batch of 250 visited states",
+        "",
+        "Overhead = offsets time / DQN time. Fallback = the share of look-ups beyond the "
+        "cut-off. Naive = one cKDTree search per state. Same = the compiled tree's offsets and "
+        "fallback masks equal cKDTree's, bit for bit.",
+        "",
+        "| env | k | shift value | fallback | DQN µs | compiled µs | compiled overhead | "
+        "cKDTree µs | cKDTree overhead | naive µs | speed-up over cKDTree | same |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    agents = {env_id: trained_agent(env_id) for env_id in ENV_IDS}
+    for env_id, agent in agents.items():
+        for k in (50,) if quick else (50, 25):
+            lines += lookup_rows(env_id, agent, k, reps, quick)
+    lines += [
+        "",
+        "## Evaluation jobs",
+        "",
+        f"`evaluate_q_policies` over the nominal value and both grid ends, {episodes} episodes "
+        "each, one policy per job: uncalibrated, CC-NN (k 50) through cKDTree, CC-NN compiled. "
+        "Thread-CPU seconds of one run each; ratios over the uncalibrated job; same = identical "
+        "returns, lengths and fallback fractions.",
+        "",
+        "| env | episodes | plain s | CC-NN cKDTree s | over plain | CC-NN compiled s | "
+        "over plain | same |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for env_id, agent in agents.items():
+        lines.append(job_row(env_id, agent, episodes))
+    publish("\n".join(lines) + "\n", RESULTS)
+
+
+if __name__ == "__main__":
+    main()
