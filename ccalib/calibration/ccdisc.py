@@ -12,8 +12,10 @@ with bins^dims.
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
+import numba
 import numpy as np
 
 from ccalib.calibration.base import BaseCalibrator
@@ -55,6 +57,7 @@ from ccalib.calibration.discretise import (
     TileCoding,
     TreePartition,
     UniformGrid,
+    float_obs,
 )
 from ccalib.calibration.fallback import (
     abstained_offsets,
@@ -324,7 +327,13 @@ class CCDisc(BaseCalibrator):
         is True when any tiling's cell fell back.
         """
         self._check_fitted()
-        codes = self._disc.state_codes(obs)  # (B, T); validates the shape of obs
+        grid = self._disc
+        if isinstance(grid, UniformGrid) and grid.kind == "grid" and grid._place_f is not None:
+            x = float_obs(obs, self.obs_dim)  # validates the shape of obs
+            if abstains(self.fallback_auto_):
+                return abstained_offsets(x.shape[0], self.n_actions)
+            return self._grid_lookup(x)
+        codes = grid.state_codes(obs)  # (B, T); validates the shape of obs
         if abstains(self.fallback_auto_):
             return abstained_offsets(codes.shape[0], self.n_actions)
         rows = self._lookup_rows(codes.T)  # (T, B): reductions over tilings run on slabs
@@ -333,6 +342,32 @@ class CCDisc(BaseCalibrator):
         values = np.take(self._lookup_values, rows, 0)  # (T, B, A)
         agg = values.max(axis=0) if self.tile_aggregate == "max" else values.mean(axis=0)
         return agg, np.logical_or.reduce(np.take(self._lookup_miss, rows, 0), axis=0)
+
+    def _grid_lookup(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The grid's offsets and mask of (B, obs_dim) float states in one compiled pass: the
+        bin of every dimension (``UniformGrid.state_codes``' arithmetic, in its order), the
+        code, its row of the lookup tables (a NaN state's: the last) and the row's values."""
+        grid = self._disc
+        assert isinstance(grid, UniformGrid) and grid.lo is not None
+        b = x.shape[0]
+        out = np.empty((b, self.n_actions))
+        miss = np.empty((b, self.n_actions), dtype=bool)
+        keys = self._lookup_keys[:-1] if not self._lookup_dense else self._lookup_keys
+        _grid_rows_gather(
+            np.ascontiguousarray(x),
+            grid.lo,
+            grid._width,
+            grid._degenerate,
+            grid._place,
+            float(grid.bins),
+            self._lookup_dense,
+            keys,
+            self._lookup_values,
+            self._lookup_miss,
+            out,
+            miss,
+        )
+        return out, miss
 
     # ------------------------------------------------------------------ reporting and files
     def summary(self) -> dict[str, Any]:
@@ -432,3 +467,49 @@ class CCDisc(BaseCalibrator):
         if sizes != {self.cell_keys_.shape} or np.any(np.diff(self.cell_keys_) <= 0):
             raise ValueError("inconsistent cell tables")
         self._build_lookup()
+
+
+@numba.njit(cache=True, nogil=True)
+def _grid_rows_gather(
+    x: np.ndarray,
+    lo: np.ndarray,
+    width: np.ndarray,
+    degenerate: np.ndarray,
+    place: np.ndarray,
+    bins: float,
+    dense: bool,
+    keys: np.ndarray,
+    values: np.ndarray,
+    miss: np.ndarray,
+    out: np.ndarray,
+    out_miss: np.ndarray,
+) -> None:  # pragma: no cover - compiled
+    """Per state: bin = clip(floor((x - lo) / width * bins), 0, bins - 1) per dimension (a
+    degenerate one: bins - 1 above lo, else 0), code = sum(bin * place), its lookup row (dense:
+    the code; else its position among ``keys``; no cell, or a NaN: the last row), its values."""
+    last = values.shape[0] - 1
+    top = bins - 1.0
+    for i in range(x.shape[0]):
+        code = 0
+        nan = False
+        for j in range(x.shape[1]):
+            xf = np.float64(x[i, j])
+            if degenerate[j]:
+                z = bins if xf > lo[j] else 0.0
+            else:
+                z = np.floor(((xf - lo[j]) / width[j]) * bins)
+                if math.isnan(z):
+                    nan = True
+                    break
+            z = min(max(z, 0.0), top)
+            code += np.int64(z) * place[j]
+        if nan:
+            row = last
+        elif dense:
+            row = min(code, last)
+        else:
+            pos = np.searchsorted(keys, code)
+            row = pos if pos < keys.shape[0] and keys[pos] == code else last
+        for a in range(values.shape[1]):
+            out[i, a] = values[row, a]
+            out_miss[i, a] = miss[row, a]

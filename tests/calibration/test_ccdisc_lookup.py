@@ -121,3 +121,27 @@ def test_fast_lookup_equals_straightforward_lookup(obs_dim, options):
         np.testing.assert_array_equal(got_miss, want_miss)
         assert cal.state_codes(q).tolist() == reference_codes(cal, q.astype(np.float64))
     assert want_miss.any() and (want != cal.fallback_).any()  # both kinds of look-up occur
+
+
+@pytest.mark.parametrize(("obs_dim", "bins", "min_calib"), [(4, 4, 12), (8, 5, 2)])
+def test_compiled_grid_lookup_equals_the_code_tables(obs_dim, bins, min_calib):
+    """The grid's compiled pass against state codes + the lookup tables, NaN, infinities and a
+    degenerate dimension included (dense table at 4 dims, sparse at 8)."""
+    rng = np.random.default_rng(10 + obs_dim)
+    t = random_transitions(3000, obs_dim, 3, rng)
+    t.obs[:, 2] = 0.5  # degenerate: lo == hi
+    cal = CCDisc(alpha=0.1, bins=bins, min_calib=min_calib, max_calib=40)
+    cal.fit(t, linear_q(obs_dim, 3), 0.99)
+    query = np.concatenate([t.obs[:300], 3 * rng.normal(size=(300, obs_dim))])
+    query[::11, 0] = np.nan
+    query[::13, 2] = np.nan  # NaN in the degenerate dimension: bin 0, as the grid codes it
+    query[::17, 1] = np.inf
+    query[::19, 3] = -np.inf
+    query[::23, 2] = 0.75
+    for q in (query, query.astype(np.float32)):
+        got = cal.offsets_with_fallback(q)
+        with np.errstate(invalid="ignore"):  # the codes of NaN states: cast to int64's minimum
+            rows_q = cal._lookup_rows(cal.state_codes(q).T)[0]
+        np.testing.assert_array_equal(got[0], np.take(cal._lookup_values, rows_q, 0))
+        np.testing.assert_array_equal(got[1], np.take(cal._lookup_miss, rows_q, 0))
+    assert (~got[1]).any() and got[1].any()
