@@ -6,25 +6,28 @@ without building the network; :func:`check_model_spaces` refuses a model whose s
 the environment's; :func:`load_imported` loads it with the same batched Q adapter as ccalib's
 own agents (:func:`ccalib.agents.training.q_function`).
 
-Supported: SB3 ``DQN`` zips (any ``DQNPolicy``, ccalib's Double DQN and CQL-DQN included).
-SB3-contrib's QR-DQN is not supported: its quantile head would fit the Q interface (Q(s, a) =
-the mean of the quantiles), but sb3-contrib is not a dependency of ccalib.
-The zip holds cloudpickled objects: load files from trusted sources only (as with any SB3 model).
+Supported: SB3 ``DQN`` zips with SB3's ``MlpPolicy`` (ccalib's Double DQN and CQL-DQN
+included). SB3-contrib's QR-DQN is not supported: its quantile head would fit the Q interface
+(Q(s, a) = the mean of the quantiles), but sb3-contrib is not a dependency of ccalib.
+
+A model file is data here, never code: SB3's zip holds cloudpickled objects, and SB3's own
+``load`` would run whatever they carry. ccalib never unpickles them. It rebuilds the spaces,
+discount and network from the readable JSON beside each pickle and loads the weights with
+``torch.load(..., weights_only=True)`` (:mod:`ccalib.agents.sb3zip`); a zip whose needed field
+exists only as a pickle is refused with a ValueError naming the zip entry and the field.
 """
 
 from __future__ import annotations
 
 import hashlib
-import io
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
 import gymnasium as gym
 from stable_baselines3 import DQN
-from stable_baselines3.dqn.policies import DQNPolicy
 
-from ccalib.agents.algorithms import ALGO_CLASSES
+from ccalib.agents.sb3zip import build_model
 from ccalib.agents.training import QFn, _isolated_global_state, _read_model_data, q_function
 
 
@@ -46,21 +49,15 @@ def sha256(blob: bytes) -> str:
 
 
 def model_info(blob: bytes, name: str = "model") -> ModelInfo:
-    """The :class:`ModelInfo` of an SB3 DQN zip; ValueError naming ``name`` and why otherwise
-    (not a zip, no model data, not a DQN)."""
+    """The :class:`ModelInfo` of an SB3 DQN zip, read without unpickling anything; ValueError
+    naming ``name`` and why otherwise (not a zip, no model data, not a DQN with an MLP policy,
+    a needed field stored only as a pickle)."""
     data = _read_model_data(bytes(blob), name)
-    policy = data.get("policy_class")
-    if not (isinstance(policy, type) and issubclass(policy, DQNPolicy)):
-        what = getattr(policy, "__name__", repr(policy))
-        raise ValueError(
-            f"{name} is not a stable-baselines3 DQN model (policy {what}); "
-            "supported: DQN zips (DQNPolicy)"
-        )
     return ModelInfo(
-        algo=str(data.get("ccalib_algo", "dqn")),
-        gamma=float(data.get("gamma", 0.99)),
-        observation_space=data["observation_space"],
-        action_space=data["action_space"],
+        algo=data.algo,
+        gamma=data.gamma,
+        observation_space=data.observation_space,
+        action_space=data.action_space,
         sha256=sha256(bytes(blob)),
     )
 
@@ -94,11 +91,11 @@ class ImportedAgent:
 
 
 def load_imported(blob: bytes, name: str = "model") -> ImportedAgent:
-    """Load an SB3 DQN zip on the CPU without touching the caller's global RNG state."""
-    info = model_info(blob, name)
-    cls = ALGO_CLASSES.get(info.algo, DQN)
+    """Load an SB3 DQN zip on the CPU without unpickling anything (:mod:`ccalib.agents.sb3zip`)
+    and without touching the caller's global RNG state."""
+    data = _read_model_data(bytes(blob), name)
     with _isolated_global_state():
-        model = cls.load(io.BytesIO(bytes(blob)), device="cpu")
+        model = build_model(bytes(blob), name, data)
     return ImportedAgent(
-        model=model, algo=info.algo, gamma=info.gamma, hparams={"gamma": info.gamma}
+        model=model, algo=data.algo, gamma=data.gamma, hparams={"gamma": data.gamma}
     )

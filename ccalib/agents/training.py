@@ -12,7 +12,6 @@ import contextlib
 import io
 import random
 import time
-import zipfile
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from typing import Any
@@ -23,11 +22,12 @@ import torch as th
 from stable_baselines3 import DQN
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.logger import KVWriter, Logger
-from stable_baselines3.common.save_util import load_from_zip_file
 
 from ccalib.agents.algorithms import ALGO_CLASSES
 from ccalib.agents.presets import _check_algo, _check_env, validate_hparams
 from ccalib.agents.randomise import Randomise, RandomisedShift, randomise_rng
+from ccalib.agents.sb3zip import ZipData, read_data
+from ccalib.agents.sb3zip import build_model as build_from_zip
 from ccalib.envs.specs import check_physics
 
 QFn = Callable[[np.ndarray], np.ndarray]
@@ -192,20 +192,21 @@ class TrainedAgent:
         """Load a ``to_bytes`` blob; checks it is an SB3 zip of ``algo`` with ``env_id``'s spaces.
 
         Raises ``ValueError`` saying what is wrong (not a zip, no model data, other algorithm,
-        observation / action space mismatch). The SB3 zip holds cloudpickled objects: load
-        blobs from trusted sources only (as with any SB3 model).
+        observation / action space mismatch, a needed field only a pickle). Nothing in the zip
+        is unpickled: the model is rebuilt from the readable JSON of its ``data`` entry and the
+        weights of ``policy.pth`` (:mod:`ccalib.agents.sb3zip`); the agent is frozen (no
+        optimiser state).
         """
         _check_env(env_id)
         _check_algo(algo)
         if not isinstance(blob, bytes | bytearray):
             raise ValueError(f"blob is a {type(blob).__name__}; allowed: bytes")
         data = _read_model_data(bytes(blob), env_id)
-        stored_algo = data.get("ccalib_algo", "dqn")
-        if stored_algo != algo:
-            raise ValueError(f"model blob is a {stored_algo!r} model; expected algo={algo!r}")
+        if data.algo != algo:
+            raise ValueError(f"model blob is a {data.algo!r} model; expected algo={algo!r}")
         _check_spaces(data, env_id)
         with _isolated_global_state():
-            model = ALGO_CLASSES[algo].load(io.BytesIO(bytes(blob)), device="cpu")
+            model = build_from_zip(bytes(blob), env_id, data)
         return cls(
             model=model,
             env_id=env_id,
@@ -217,19 +218,10 @@ class TrainedAgent:
         )
 
 
-def _read_model_data(blob: bytes, env_id: str) -> dict[str, Any]:
-    """The SB3 zip's class-parameter dict, or a ``ValueError`` saying why there is none."""
-    try:
-        data, _, _ = load_from_zip_file(io.BytesIO(blob), device="cpu")
-    except (ValueError, zipfile.BadZipFile, EOFError, KeyError, RuntimeError, OSError) as e:
-        raise ValueError(
-            f"model blob for {env_id!r} is not a readable stable-baselines3 zip ({e})"
-        ) from e
-    if not data or "observation_space" not in data or "action_space" not in data:
-        raise ValueError(
-            f"model blob for {env_id!r} has no model data (observation/action spaces missing)"
-        )
-    return data
+def _read_model_data(blob: bytes, name: str) -> ZipData:
+    """The SB3 zip's readable class parameters (:func:`ccalib.agents.sb3zip.read_data`: no
+    pickle is loaded), or a ``ValueError`` saying why there are none."""
+    return read_data(blob, name)
 
 
 _SPACES: dict[str, tuple[gym.Space, gym.Space]] = {}
@@ -244,12 +236,12 @@ def _env_spaces(env_id: str) -> tuple[gym.Space, gym.Space]:
     return _SPACES[env_id]
 
 
-def _check_spaces(data: Mapping[str, Any], env_id: str) -> None:
+def _check_spaces(data: ZipData, env_id: str) -> None:
     """Raise ``ValueError`` if the stored spaces are not ``env_id``'s."""
     obs_space, act_space = _env_spaces(env_id)
     for name, stored, expected in (
-        ("observation", data["observation_space"], obs_space),
-        ("action", data["action_space"], act_space),
+        ("observation", data.observation_space, obs_space),
+        ("action", data.action_space, act_space),
     ):
         if stored != expected:
             raise ValueError(

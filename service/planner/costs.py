@@ -58,8 +58,11 @@ class Group:
 
 
 def units(kind: str, payload: Mapping[str, Any]) -> float:
-    """A job's size: env steps (train), transitions (calibrate), episodes (evaluate)."""
+    """A job's size: env steps (train; none for a model-provided agent, which is only
+    screened), transitions (calibrate), episodes (evaluate)."""
     if kind == "train":
+        if payload.get("model") is not None:
+            return 0.0
         return float(payload["hparams"]["total_timesteps"])
     if kind == "calibrate":
         return float(payload["transitions"])

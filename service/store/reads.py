@@ -157,7 +157,7 @@ def coverage_arrays(
             path = artefacts.path(f"coverage/{cal.job_key}.npz")
             if not path.exists():
                 continue
-            with np.load(path) as z:
+            with np.load(path, allow_pickle=False) as z:
                 arrays = {k: z[k] for k in z.files}
             if arrays.get("cell_visits") is not None and arrays["cell_visits"].size:
                 arrays["alpha"] = np.asarray(cal.params.get("alpha", np.nan))

@@ -291,7 +291,7 @@ class Tracker:
             self._job_run(key)[1],
         )
         if rows:
-            returns = np.load(self.art.path(rows[0].returns_uri))["returns"]
+            returns = np.load(self.art.path(rows[0].returns_uri), allow_pickle=False)["returns"]
             buf = io.StringIO()
             w = csv.writer(buf)
             w.writerow([payload["param"]] + [f"episode_{i}" for i in range(returns.shape[1])])

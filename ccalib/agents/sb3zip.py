@@ -1,0 +1,395 @@
+"""A stable-baselines3 DQN zip read as data: its JSON fields and its weights, never a pickle.
+
+An SB3 zip (``stable_baselines3.common.save_util.save_to_zip_file``) holds a ``data`` entry
+(JSON), ``policy.pth`` (the policy's ``state_dict``), ``policy.optimizer.pth`` and
+``pytorch_variables.pth`` (torch files) and two text entries. In ``data`` every object JSON
+cannot hold (a space, a schedule, a class, ``policy_kwargs`` with a class in it) is a dict with
+``":serialized:"``, a base64 cloudpickle, and beside it the object's first-level attributes as
+JSON or as their ``str()`` (``data_to_json``). SB3's own loader unpickles those: opening a model
+file would run whatever code it carries. This module never does. It rebuilds what ccalib needs
+from the readable fields only:
+
+- ``observation_space``: a ``Box`` from ``dtype``, ``_shape`` (or ``shape``), ``low``, ``high``
+  (numpy's text of the arrays; a space compares with ``np.allclose``, as gymnasium's ``Box``);
+- ``action_space``: a ``Discrete`` from ``n``, ``start``, ``dtype``;
+- ``policy_class``: SB3 DQN's ``MlpPolicy`` (``DQNPolicy``), told by ``__module__`` and the
+  name in its ``__init__`` field;
+- ``policy_kwargs``: JSON, or the readable items beside the pickle (``net_arch``, and classes
+  such as ``activation_fn`` by name from a fixed list of torch and SB3 classes);
+- ``gamma``, ``ccalib_algo`` and the plain-number hyperparameters: JSON.
+
+:func:`build_model` constructs the DQN of ``algo`` with those spaces and keyword arguments (no
+env) and loads ``policy.pth`` with ``torch.load(..., weights_only=True)``: the Q-values are
+those of SB3's ``load`` bit for bit. The optimiser state is not loaded: a loaded agent is a
+frozen Q-function (calibration is post hoc). Everything else in the zip (``lr_schedule``,
+``_last_obs``, the replay buffer class, ...) is never read. A zip whose needed field exists
+only as a pickle is refused with a ``ValueError`` naming the entry and the field.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import math
+import re
+import zipfile
+from dataclasses import dataclass, field
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch as th
+from stable_baselines3 import DQN
+from stable_baselines3.common import torch_layers
+
+from ccalib.agents.algorithms import ALGO_CLASSES
+
+SERIALIZED = ":serialized:"
+DATA = "data"  # the zip entry of the class parameters (JSON)
+WEIGHTS = "policy.pth"  # the zip entry of the policy's state_dict (torch)
+POLICY_MODULE = "stable_baselines3.dqn.policies"
+POLICY_NAMES = ("DQNPolicy",)  # SB3's "MlpPolicy" is DQNPolicy
+BOX_TYPES = ("gymnasium.spaces.box.Box", "gym.spaces.box.Box")
+DISCRETE_TYPES = ("gymnasium.spaces.discrete.Discrete", "gym.spaces.discrete.Discrete")
+# hyperparameters taken from the JSON when they are plain numbers: none changes a Q-value
+NUMBERS = ("learning_rate", "learning_starts", "batch_size", "tau", "gradient_steps",
+           "target_update_interval", "exploration_fraction", "exploration_initial_eps",
+           "exploration_final_eps", "max_grad_norm", "cql_beta")  # fmt: skip
+# policy_kwargs items that name a class: where the class may come from
+CLASS_SOURCES: dict[str, tuple[str, ...]] = {
+    "activation_fn": ("torch.nn.modules.activation",),
+    "features_extractor_class": ("stable_baselines3.common.torch_layers",),
+    "optimizer_class": ("torch.optim.",),
+}
+PLAIN_KWARGS = ("net_arch", "normalize_images", "features_extractor_kwargs", "optimizer_kwargs")
+_CLASS_TEXT = re.compile(r"<class '([A-Za-z_][\w.]*)\.([A-Za-z_]\w*)'>")
+
+
+@dataclass(frozen=True)
+class ZipData:
+    """What ccalib reads of an SB3 DQN zip's ``data`` entry, every value rebuilt from JSON."""
+
+    algo: str
+    gamma: float
+    observation_space: gym.spaces.Box
+    action_space: gym.spaces.Discrete
+    policy_kwargs: dict[str, Any] = field(default_factory=dict)
+    numbers: dict[str, float | int] = field(default_factory=dict)
+
+
+def _unreadable(name: str, why: str) -> ValueError:
+    return ValueError(f"model blob for {name!r} is not a readable stable-baselines3 zip ({why})")
+
+
+def _pickle_only(name: str, key: str, needs: str) -> ValueError:
+    return ValueError(
+        f"{name}: zip entry {DATA!r} holds {key!r} only as a pickle ({SERIALIZED!r}), without "
+        f"the readable fields {needs}; ccalib never unpickles a model file (a pickle can run "
+        "any code): save the model with a stable-baselines3 that writes them (>= 1.0)"
+    )
+
+
+def _archive(blob: bytes, name: str) -> zipfile.ZipFile:
+    try:
+        return zipfile.ZipFile(io.BytesIO(blob))
+    except (zipfile.BadZipFile, OSError, ValueError) as e:
+        raise _unreadable(name, f"not a zip: {e}") from None
+
+
+def _entry(archive: zipfile.ZipFile, entry: str, name: str) -> bytes:
+    try:
+        return archive.read(entry)
+    except KeyError:
+        raise _unreadable(name, f"no {entry!r} entry") from None
+    except (zipfile.BadZipFile, OSError, ValueError, EOFError, RuntimeError) as e:
+        raise _unreadable(name, f"entry {entry!r}: {e}") from None
+
+
+def read_json(blob: bytes, name: str) -> dict[str, Any]:
+    """The zip's ``data`` entry as parsed JSON (nothing deserialised)."""
+    with _archive(blob, name) as archive:
+        if DATA not in archive.namelist():
+            raise ValueError(f"model blob for {name!r} has no model data (no {DATA!r} entry)")
+        raw = _entry(archive, DATA, name)
+    try:
+        data = json.loads(raw.decode())
+    except (UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise _unreadable(name, f"entry {DATA!r} is not JSON: {e}") from None
+    if not isinstance(data, dict):
+        raise _unreadable(name, f"entry {DATA!r} is a JSON {type(data).__name__}, not an object")
+    return data
+
+
+def _type_name(item: dict[str, Any]) -> str:
+    """``"gymnasium.spaces.box.Box"`` of ``{":type:": "<class 'gymnasium.spaces.box.Box'>"}``."""
+    match = _CLASS_TEXT.fullmatch(str(item.get(":type:", "")))
+    return f"{match.group(1)}.{match.group(2)}" if match else str(item.get(":type:"))
+
+
+def _array(text: Any, dtype: np.dtype, shape: tuple[int, ...], what: str, name: str) -> np.ndarray:
+    """An array from numpy's ``str()`` of it (SB3 writes an attribute JSON cannot hold so)."""
+    if isinstance(text, int | float) and not isinstance(text, bool):
+        return np.full(shape, text, dtype=dtype)
+    if not isinstance(text, str) or "..." in text:
+        raise ValueError(
+            f"{name}: zip entry {DATA!r} field {what} is {str(text)[:60]!r}; allowed: the full "
+            "text of the array (a summarised one, with '...', cannot be rebuilt)"
+        )
+    tokens = text.replace("[", " ").replace("]", " ").replace(",", " ").split()
+    try:
+        if dtype.kind == "b":
+            values: list[Any] = [{"True": True, "False": False}[t] for t in tokens]
+        else:
+            values = [float(t) for t in tokens]
+        out = np.asarray(values, dtype=np.float64 if dtype.kind != "b" else bool)
+        if dtype.kind in "iu" and not np.all(np.isfinite(out) & (out == np.round(out))):
+            raise ValueError("not integers")
+        arr = out.astype(dtype)
+    except (KeyError, ValueError) as e:
+        raise ValueError(f"{name}: zip entry {DATA!r} field {what} is not an array ({e})") from None
+    if arr.size != math.prod(shape):
+        raise ValueError(
+            f"{name}: zip entry {DATA!r} field {what} has {arr.size} values; its shape "
+            f"{shape} needs {math.prod(shape)}"
+        )
+    return arr.reshape(shape)
+
+
+def _dtype(value: Any, what: str, name: str, kinds: str) -> np.dtype:
+    try:
+        dtype = np.dtype(str(value))
+    except TypeError:
+        dtype = None
+    if dtype is None or dtype.kind not in kinds:
+        raise ValueError(
+            f"{name}: zip entry {DATA!r} field {what} is {value!r}; allowed: a numpy dtype name "
+            f"of kind {', '.join(kinds)}"
+        )
+    return dtype
+
+
+def _int(value: Any, what: str, name: str) -> int:
+    """An integer written as JSON or as the text of a numpy integer (``"2"``)."""
+    if isinstance(value, int) and not isinstance(value, bool):
+        return value
+    if isinstance(value, str) and re.fullmatch(r"-?\d+", value.strip()):
+        return int(value)
+    raise ValueError(f"{name}: zip entry {DATA!r} field {what} is {value!r}; allowed: an integer")
+
+
+def box_space(item: Any, key: str, name: str) -> gym.spaces.Box:
+    """The ``Box`` of ``data[key]`` from its readable fields."""
+    if not isinstance(item, dict):
+        raise ValueError(f"{name}: zip entry {DATA!r} field {key!r} is {item!r}; allowed: a Box")
+    kind = _type_name(item)
+    if SERIALIZED in item and item.keys() <= {":type:", SERIALIZED}:
+        raise _pickle_only(name, key, "dtype, _shape, low and high")
+    if kind not in BOX_TYPES:
+        raise ValueError(
+            f"{name}: zip entry {DATA!r} field {key!r} is a {kind}; allowed: a Box "
+            "(ccalib's environments have 1-D Box observations)"
+        )
+    shape_field = "_shape" if "_shape" in item else "shape"
+    if not {"dtype", "low", "high", shape_field} <= item.keys():
+        raise _pickle_only(name, key, "dtype, _shape, low and high")
+    shape = item[shape_field]
+    if not isinstance(shape, list) or not all(isinstance(n, int) and n >= 0 for n in shape):
+        raise ValueError(
+            f"{name}: zip entry {DATA!r} field {key}.{shape_field} is {shape!r}; allowed: a "
+            "list of sizes"
+        )
+    dtype = _dtype(item["dtype"], f"{key}.dtype", name, "fiub")
+    low = _array(item["low"], dtype, tuple(shape), f"{key}.low", name)
+    high = _array(item["high"], dtype, tuple(shape), f"{key}.high", name)
+    try:
+        return gym.spaces.Box(low=low, high=high, shape=tuple(shape), dtype=dtype.type)
+    except (ValueError, TypeError, AssertionError) as e:
+        raise ValueError(
+            f"{name}: zip entry {DATA!r} field {key!r} is not a valid Box ({e})"
+        ) from None
+
+
+def discrete_space(item: Any, key: str, name: str) -> gym.spaces.Discrete:
+    """The ``Discrete`` of ``data[key]`` from its readable fields."""
+    if not isinstance(item, dict):
+        raise ValueError(f"{name}: zip entry {DATA!r} field {key!r} is {item!r}; allowed: Discrete")
+    kind = _type_name(item)
+    if SERIALIZED in item and item.keys() <= {":type:", SERIALIZED}:
+        raise _pickle_only(name, key, "n (and start, dtype)")
+    if kind not in DISCRETE_TYPES:
+        raise ValueError(
+            f"{name}: zip entry {DATA!r} field {key!r} is a {kind}; allowed: a Discrete (DQN's "
+            "action space)"
+        )
+    if "n" not in item:
+        raise _pickle_only(name, key, "n (and start, dtype)")
+    n = _int(item["n"], f"{key}.n", name)
+    start = _int(item.get("start", 0), f"{key}.start", name)
+    dtype = _dtype(item.get("dtype", "int64"), f"{key}.dtype", name, "iu")
+    if n < 1:
+        raise ValueError(f"{name}: zip entry {DATA!r} field {key}.n is {n}; allowed: >= 1")
+    return gym.spaces.Discrete(n, start=start, dtype=dtype.type)
+
+
+def check_policy_class(item: Any, name: str) -> None:
+    """ValueError unless ``data["policy_class"]``'s readable fields say SB3 DQN's MlpPolicy."""
+    if isinstance(item, str) and item in ("MlpPolicy", *POLICY_NAMES):
+        return
+    fields = item if isinstance(item, dict) else {}
+    module = fields.get("__module__")
+    init = re.match(r"<function (\w+)\.__init__", str(fields.get("__init__", "")))
+    if module is None or init is None:
+        if SERIALIZED in fields:
+            raise _pickle_only(name, "policy_class", "__module__ and __init__")
+        raise ValueError(f"{name}: zip entry {DATA!r} has no readable 'policy_class'")
+    cls = init.group(1)
+    if module != POLICY_MODULE or cls not in POLICY_NAMES:
+        raise ValueError(
+            f"{name} is not a stable-baselines3 DQN model with an MLP policy (policy {cls} of "
+            f"{module}); supported: DQN zips with policy MlpPolicy ({POLICY_MODULE}.DQNPolicy)"
+        )
+
+
+def _class_from_text(text: Any, key: str, name: str) -> type:
+    """A class that ``policy_kwargs[key]`` names (``"<class 'torch.nn....Tanh'>"``), from
+    :data:`CLASS_SOURCES` only: nothing is imported."""
+    match = _CLASS_TEXT.fullmatch(str(text))
+    sources = CLASS_SOURCES[key]
+    if match is not None:
+        module, cls_name = match.groups()
+        if any(module == s or (s.endswith(".") and module.startswith(s)) for s in sources):
+            owner = {"activation_fn": th.nn, "features_extractor_class": torch_layers,
+                     "optimizer_class": th.optim}[key]  # fmt: skip
+            found = getattr(owner, cls_name, None)
+            if isinstance(found, type) and found.__module__ == module:
+                return found
+    raise ValueError(
+        f"{name}: zip entry {DATA!r} field policy_kwargs.{key} is {text!r}; allowed: a class "
+        f"of {' or '.join(s.rstrip('.') for s in sources)}, named in the readable field"
+    )
+
+
+def policy_kwargs(item: Any, name: str) -> dict[str, Any]:
+    """``data["policy_kwargs"]`` from JSON, or from the readable items beside its pickle."""
+    if item is None:
+        return {}
+    if not isinstance(item, dict):
+        raise ValueError(
+            f"{name}: zip entry {DATA!r} field policy_kwargs is {item!r}; allowed: a dict"
+        )
+    readable = {k: v for k, v in item.items() if k not in (":type:", SERIALIZED)}
+    if SERIALIZED in item and not readable:
+        raise _pickle_only(name, "policy_kwargs", "of its items (net_arch, ...)")
+    out: dict[str, Any] = {}
+    for key, value in readable.items():
+        if key == "device":  # SB3's load drops it too
+            continue
+        if key in CLASS_SOURCES:
+            out[key] = _class_from_text(value, key, name)
+        elif key in PLAIN_KWARGS:
+            out[key] = _plain_kwarg(key, value, name)
+        else:
+            raise ValueError(
+                f"{name}: zip entry {DATA!r} field policy_kwargs.{key} is not one ccalib "
+                f"rebuilds without unpickling; allowed: {', '.join((*PLAIN_KWARGS, *CLASS_SOURCES))}"
+            )
+    return out
+
+
+def _plain_kwarg(key: str, value: Any, name: str) -> Any:
+    ok = {
+        "net_arch": isinstance(value, list)
+        and all(isinstance(n, int) and not isinstance(n, bool) and n > 0 for n in value),
+        "normalize_images": isinstance(value, bool),
+        "features_extractor_kwargs": isinstance(value, dict),
+        "optimizer_kwargs": isinstance(value, dict),
+    }[key]
+    if not ok:
+        allowed = {"net_arch": "a list of layer sizes", "normalize_images": "true or false"}
+        raise ValueError(
+            f"{name}: zip entry {DATA!r} field policy_kwargs.{key} is {value!r}; allowed: "
+            f"{allowed.get(key, 'a JSON object')}"
+        )
+    return value
+
+
+def _number(value: Any) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def read_data(blob: bytes, name: str) -> ZipData:
+    """The :class:`ZipData` of an SB3 DQN zip; ValueError naming ``name``, the zip entry and
+    the field otherwise (not a zip, no ``data``, not a DQN, a needed field only a pickle)."""
+    data = read_json(bytes(blob), name)
+    if "observation_space" not in data or "action_space" not in data:
+        raise ValueError(
+            f"model blob for {name!r} has no model data (observation/action spaces missing)"
+        )
+    check_policy_class(data.get("policy_class"), name)
+    algo = data.get("ccalib_algo", "dqn")
+    if algo not in ALGO_CLASSES:
+        raise ValueError(
+            f"{name}: zip entry {DATA!r} field ccalib_algo is {algo!r}; allowed: "
+            f"{', '.join(ALGO_CLASSES)}"
+        )
+    gamma = data.get("gamma", 0.99)
+    if not _number(gamma) or not 0 <= gamma <= 1:
+        if isinstance(gamma, dict) and SERIALIZED in gamma:
+            raise _pickle_only(name, "gamma", "(a number)")
+        raise ValueError(
+            f"{name}: zip entry {DATA!r} field gamma is {gamma!r}; allowed: a number in [0, 1]"
+        )
+    numbers = {k: data[k] for k in NUMBERS if _number(data.get(k))}
+    return ZipData(
+        algo=str(algo),
+        gamma=float(gamma),
+        observation_space=box_space(data["observation_space"], "observation_space", name),
+        action_space=discrete_space(data["action_space"], "action_space", name),
+        policy_kwargs=policy_kwargs(data.get("policy_kwargs"), name),
+        numbers=numbers,
+    )
+
+
+def read_weights(blob: bytes, name: str) -> dict[str, th.Tensor]:
+    """The policy's ``state_dict`` from ``policy.pth``, read with ``weights_only=True``."""
+    with _archive(bytes(blob), name) as archive:
+        raw = _entry(archive, WEIGHTS, name)
+    try:
+        state = th.load(io.BytesIO(raw), map_location="cpu", weights_only=True)
+    except Exception as e:  # noqa: BLE001 — torch raises many kinds for a bad or unsafe file
+        raise _unreadable(name, f"entry {WEIGHTS!r}: {type(e).__name__}: {e}") from None
+    if not isinstance(state, dict) or not all(
+        isinstance(k, str) and isinstance(v, th.Tensor) for k, v in state.items()
+    ):
+        raise _unreadable(name, f"entry {WEIGHTS!r} is not a state_dict of tensors")
+    return state
+
+
+def build_model(blob: bytes, name: str, data: ZipData | None = None) -> DQN:
+    """The DQN of the zip's algorithm with its weights, on the CPU, built from the readable
+    fields and ``policy.pth`` only. Seeds nothing itself, but SB3 draws the initial weights
+    (replaced) from torch's global RNG: call it under ``_isolated_global_state``."""
+    data = data if data is not None else read_data(blob, name)
+    state = read_weights(blob, name)
+    cls = ALGO_CLASSES[data.algo]
+    numbers: dict[str, Any] = dict(data.numbers)
+    if data.algo != "cql":
+        numbers.pop("cql_beta", None)
+    # no env, the network not built yet (as SB3's load does); a frozen Q-function: a
+    # one-transition replay buffer
+    model = cls(
+        "MlpPolicy", None, gamma=data.gamma, policy_kwargs=dict(data.policy_kwargs),  # type: ignore[arg-type]
+        buffer_size=1, device="cpu", _init_setup_model=False, **numbers,
+    )  # fmt: skip
+    model.observation_space = data.observation_space
+    model.action_space = data.action_space
+    model.n_envs = 1
+    try:
+        model._setup_model()
+        model.policy.load_state_dict(state, strict=True)
+    except (RuntimeError, ValueError, TypeError, KeyError, AssertionError) as e:
+        raise ValueError(
+            f"{name}: zip entry {WEIGHTS!r} does not fit the network its {DATA!r} entry "
+            f"describes ({str(e).splitlines()[0]})"
+        ) from None
+    return model
