@@ -24,6 +24,7 @@ from typing import TYPE_CHECKING, Any
 from service.store.artefacts import ArtefactStore
 from service.store.database import Store, sqlite_url
 from service.store.migrate import serialised
+from service.store.urls import shown_url
 
 if TYPE_CHECKING:
     from service.tracking.tracker import Tracker
@@ -61,6 +62,23 @@ class Workspace:
             mlflow or os.environ.get("MLFLOW_TRACKING_URI") or sqlite_url(base / "mlflow.db")
         )
         return cls(base, db_url, mlflow_uri)
+
+    def __repr__(self) -> str:
+        """Its locations, a password in a URL masked (:func:`service.store.urls.shown_url`)."""
+        return (
+            f"Workspace(root={str(self.root)!r}, db_url={self.db_shown!r}, "
+            f"mlflow_uri={self.mlflow_shown!r})"
+        )
+
+    @property
+    def db_shown(self) -> str:
+        """The results database URL as printed and logged: its password, if any, masked."""
+        return shown_url(self.db_url)
+
+    @property
+    def mlflow_shown(self) -> str:
+        """The MLflow tracking URI as printed and logged: its password, if any, masked."""
+        return shown_url(self.mlflow_uri)
 
     def __reduce__(self) -> tuple[Any, tuple[Path, str, str]]:
         """Pickled by its locations only: a copy opens its own handles."""

@@ -188,6 +188,17 @@ def submit(
         raise fail(
             f"SPEC.yaml: {spec_path} is not inside the working dir {working_dir}", 2
         ) from None
+    from service.store.urls import has_password, shown_url
+
+    for flag, value in (("--db", db), ("--mlflow", mlflow)):
+        if value is not None and has_password(value):  # the entrypoint is no place for it
+            raise fail(
+                f"{flag} {shown_url(value)}: a password here would be stored in the Ray job's "
+                "entrypoint (shown by `ray job list` and the dashboard); give the URL without "
+                "it and the password in the head node's environment or password file "
+                "(PostgreSQL: ~/.pgpass or PGPASSWORD; an MLflow server: "
+                "MLFLOW_TRACKING_PASSWORD)", 2
+            )  # fmt: skip
     entry = ["ccalib", "run", rel.as_posix(), "--no-progress"]
     if workspace is None:
         err.print("note: no --workspace: artefacts go to the job's (temporary) working dir on the "
@@ -257,7 +268,7 @@ def status(
         else:
             exps = store.experiments()
         if not exps:
-            out.print(f"no experiments in {ws.db_url}", markup=False)
+            out.print(f"no experiments in {ws.db_shown}", markup=False)
         for e in exps:
             out.print(status_table(e.name, e.status, store.status_counts(e.id)))
 
@@ -362,7 +373,7 @@ def sweep(
     out.print(f"{len(result.trials)} trials: ran {result.executed}"
               f"{how if result.executed or result.restored else ''}, {result.skipped} already "
               f"done; {result.seconds:.0f} s", markup=False)  # fmt: skip
-    out.print(f"results database: {ws.db_url} (tables sweeps, sweep_trials)", markup=False)
+    out.print(f"results database: {ws.db_shown} (tables sweeps, sweep_trials)", markup=False)
     out.print(f"report: {folder / 'report.md'}\nlog:    {log}", markup=False)
     raise typer.Exit(0 if result.ok else 1)
 
@@ -376,15 +387,15 @@ def ui(
     """Start the MLflow UI on 127.0.0.1 for the workspace's tracking store (Ctrl-C stops it)."""
     ws = open_workspace(workspace, None, mlflow)
     if ws.mlflow_uri.startswith("http"):
-        out.print(f"the tracking server {ws.mlflow_uri} serves its own UI", markup=False)
+        out.print(f"the tracking server {ws.mlflow_shown} serves its own UI", markup=False)
         raise typer.Exit(0)
+    # the store's URI (it may hold a password) travels in the environment, not on the server's
+    # command line (MLflow reads MLFLOW_BACKEND_STORE_URI for --backend-store-uri)
     cmd = [
         sys.executable,
         "-m",
         "mlflow",
         "ui",
-        "--backend-store-uri",
-        ws.mlflow_uri,
         "--host",
         "127.0.0.1",
         "--port",
@@ -394,12 +405,12 @@ def ui(
     ]
     if ws.embedded_mlflow:
         cmd += ["--default-artifact-root", ws.mlflow_artifacts.as_uri()]
-    out.print(f"MLflow UI on http://127.0.0.1:{port} (store {ws.mlflow_uri})", markup=False)
+    out.print(f"MLflow UI on http://127.0.0.1:{port} (store {ws.mlflow_shown})", markup=False)
     from service.tracking.tracker import ui_links  # each experiment on its training-runs view
 
     for name, url in ui_links(ws.mlflow_uri, f"http://127.0.0.1:{port}"):
         out.print(f"  {name}: {url}", markup=False)
-    server = subprocess.Popen(cmd)
+    server = subprocess.Popen(cmd, env={**os.environ, "MLFLOW_BACKEND_STORE_URI": ws.mlflow_uri})
     # stopping `ccalib ui` (Ctrl-C or SIGTERM) stops the server it started
     signal.signal(signal.SIGTERM, lambda *_: server.terminate())
     try:
@@ -424,7 +435,7 @@ def db_upgrade(workspace: Workspace_ = None, db: Db = None) -> None:
         after = current_revision(engine)
     finally:
         engine.dispose()
-    out.print(f"{ws.db_url}: {before or 'empty'} -> {after}", markup=False)
+    out.print(f"{ws.db_shown}: {before or 'empty'} -> {after}", markup=False)
 
 
 @app.command()

@@ -5,6 +5,7 @@ Commands defined in their own modules (``service/cli_*.py``) take their options 
 
 from __future__ import annotations
 
+import os
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -84,9 +85,29 @@ def exit_if_database_away(name: str) -> Iterator[None]:
         ) from None
 
 
+PASSWORD_ON_COMMAND_LINE = (
+    "a password on the command line is readable by every user of this machine (ps, "
+    "/proc) and in Ray's job list: give the URL without it and the password in the "
+    "environment or a password file (PostgreSQL: PGPASSWORD or ~/.pgpass, which libpq reads; "
+    "an MLflow server: MLFLOW_TRACKING_PASSWORD), or the whole URL in {env}"
+)
+
+
+def warn_password_on_command_line(option: str, value: str | None, env: str) -> None:
+    """A warning on stderr when ``option`` (a URL) carries a password and did not come from
+    the environment variable ``env`` (so: from the command line)."""
+    from service.store.urls import has_password
+
+    if has_password(value) and value != os.environ.get(env):
+        err.print(f"warning: {option}: " + PASSWORD_ON_COMMAND_LINE.format(env=env),
+                  markup=False, highlight=False)  # fmt: skip
+
+
 def open_workspace(workspace: Path | None, db: str | None, mlflow: str | None):  # noqa: ANN202
     from service.workspace import Workspace
 
+    warn_password_on_command_line("--db", db, "CCALIB_DB_URL")
+    warn_password_on_command_line("--mlflow", mlflow, "MLFLOW_TRACKING_URI")
     return Workspace.resolve(workspace, db, mlflow)
 
 
@@ -94,7 +115,9 @@ def experiment_or_exit(store, name: str, db_url: str):  # noqa: ANN001, ANN202
     """The experiment row named ``name``, or exit 2 saying it is not in the database."""
     exp = store.experiment(name)
     if exp is None:
-        raise fail(f"no experiment named {name!r} in {db_url}", 2)
+        from service.store.urls import shown_url
+
+        raise fail(f"no experiment named {name!r} in {shown_url(db_url)}", 2)
     return exp
 
 

@@ -27,8 +27,8 @@ def closing_lines(summary: Any, ws: Any, report_md: Path, log: Path) -> list[str
         "",
         f"ran {sum(summary.executed.values())} jobs in {summary.seconds:.0f} s "
         f"({executed or 'all reused'})",
-        f"results database: {ws.db_url}",
-        f"MLflow store:     {ws.mlflow_uri}   (browse: ccalib ui)",
+        f"results database: {ws.db_shown}",
+        f"MLflow store:     {ws.mlflow_shown}   (browse: ccalib ui)",
         f"report:           {report_md}",
         f"log:              {log}",
     ]

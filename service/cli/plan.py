@@ -12,7 +12,7 @@ from typing import Annotated
 import typer
 from rich.table import Table
 
-from service.cli.common import Db, Workspace_, fail, spec_or_exit
+from service.cli.common import Db, Workspace_, fail, open_workspace, spec_or_exit
 from service.cli.console import out
 from service.planner.costs import JobEstimate, Rates, after, by_kind, estimate, unique, wall_time
 
@@ -117,10 +117,8 @@ def plan(
 ) -> None:
     """The job DAG of experiments by kind, its CPU time and its wall time on N CPUs (nothing
     is run; finished jobs in the store count as done and give the CPU time per job)."""
-    from service.workspace import Workspace
-
     n = cpus or os.cpu_count() or 1
-    ws = Workspace.resolve(workspace, db, None)  # paths only: opens nothing
+    ws = open_workspace(workspace, db, None)  # paths only: opens nothing
     try:
         estimates, facts = plan_estimates(spec_paths, ws.db_url)
     except FileNotFoundError as exc:

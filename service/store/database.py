@@ -24,6 +24,7 @@ from service.planner.jobs import PlannedJob
 from service.store.migrate import migration_lock
 from service.store.retry import sqlite_busy_ms
 from service.store.tables import Base, Experiment, ExperimentJob, Job, JobDependency
+from service.store.urls import shown_url
 
 MIGRATIONS = Path(__file__).resolve().parents[2] / "migrations"
 DONE, PENDING, RUNNING, FAILED, BLOCKED = "done", "pending", "running", "failed", "blocked"
@@ -180,7 +181,7 @@ class Store:
     """
 
     def __init__(self, url: str, migrate: bool = True) -> None:
-        self.url = url
+        self.url = shown_url(url)  # for messages: the password, if any, masked
         self.engine = make_engine(url)
         if migrate:
             upgrade(self.engine)

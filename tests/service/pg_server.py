@@ -3,7 +3,9 @@
 Never the server CI starts (``CCALIB_TEST_POSTGRES_URL``): its own data directory under /tmp,
 its own port (a free-port probe; another on the first start if that one was taken meanwhile),
 always stopped and removed at the end. As root, the server
-runs as the ``postgres`` user (``initdb`` refuses root), like ``.ci/run`` does.
+runs as the ``postgres`` user (``initdb`` refuses root), like ``.ci/run`` does. With
+``passwords=True`` a TCP connection needs its role's password (``scram-sha-256``); the test's
+own set-up connects over the server's Unix socket (trusted) either way.
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ import shutil
 import subprocess
 import tempfile
 from pathlib import Path
+from typing import Any
 
 from procs import free_port
 
@@ -36,7 +39,7 @@ class PgServer:
     """``initdb`` + ``pg_ctl start`` on a fresh data dir; :meth:`stop` / :meth:`start` mid-test,
     :meth:`destroy` at the end (stops it if running, removes the data dir)."""
 
-    def __init__(self, bindir: Path) -> None:
+    def __init__(self, bindir: Path, passwords: bool = False) -> None:
         self.bin = bindir
         self.port = free_port()
         self._started = False
@@ -45,7 +48,8 @@ class PgServer:
         if self._as_postgres:
             pw = pwd.getpwnam("postgres")
             os.chown(self.data, pw.pw_uid, pw.pw_gid)
-        self._run(f"{self.bin}/initdb -D {self.data} -A trust -U postgres")
+        auth = "--auth-local=trust --auth-host=scram-sha-256" if passwords else "-A trust"
+        self._run(f"{self.bin}/initdb -D {self.data} {auth} -U postgres")
 
     @property
     def url(self) -> str:
@@ -80,12 +84,30 @@ class PgServer:
         connections are refused until :meth:`start`."""
         self._run(f"{self.bin}/pg_ctl -D {self.data} -m fast -w stop")
 
-    def create_database(self, name: str) -> str:
+    def _admin(self) -> Any:
+        """An autocommit connection as ``postgres`` over the Unix socket (trusted)."""
         import psycopg
 
-        with psycopg.connect(self.url, autocommit=True) as conn:
-            conn.execute(f'CREATE DATABASE "{name}"')
-        return f"postgresql://postgres@127.0.0.1:{self.port}/{name}"
+        return psycopg.connect(
+            host=str(self.data), port=self.port, user="postgres", dbname="postgres",
+            autocommit=True,
+        )  # fmt: skip
+
+    def create_database(self, name: str, owner: str = "postgres") -> str:
+        with self._admin() as conn:
+            conn.execute(f'CREATE DATABASE "{name}" OWNER "{owner}"')
+        return f"postgresql://{owner}@127.0.0.1:{self.port}/{name}"
+
+    def create_role(self, name: str, password: str) -> None:
+        """A login role with ``password`` (a literal: the test's own)."""
+        from psycopg import sql
+
+        with self._admin() as conn:
+            conn.execute(
+                sql.SQL("CREATE ROLE {} LOGIN PASSWORD {}").format(
+                    sql.Identifier(name), sql.Literal(password)
+                )
+            )
 
     def destroy(self) -> None:
         with contextlib.suppress(subprocess.CalledProcessError):  # not running
