@@ -83,6 +83,7 @@ nav:
       - Reproducibility across machines: reproducibility.md
   - Operations:
       - Deploying on a cluster: deploy.md
+      - Security: security.md
       - Scaling: scaling.md
   - Reference:
       - Experiment and sweep specs: spec.md

@@ -85,7 +85,7 @@ def _pickle_only(name: str, key: str, needs: str) -> ValueError:
     return ValueError(
         f"{name}: zip entry {DATA!r} holds {key!r} only as a pickle ({SERIALIZED!r}), without "
         f"the readable fields {needs}; ccalib never unpickles a model file (a pickle can run "
-        "any code): save the model with a stable-baselines3 that writes them (>= 1.0)"
+        "any code)"
     )
 
 
