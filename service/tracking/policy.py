@@ -2,6 +2,11 @@
 
 ``mlflow.pyfunc.load_model(uri).predict(obs)`` maps a (B, obs_dim) batch of observations to
 (B,) calibrated greedy actions, argmax_a Q(s, a) - delta(s, a) (thesis §4.6.2, step 5).
+
+Loading one unpickles nothing of its artefacts: the agent zip is read as data
+(:mod:`ccalib.agents.sb3zip`), the calibrator is JSON and npz (``allow_pickle=False``), the
+policy info JSON. The folder's Python file (``policy_code.py``, "models from code") is code, as
+in every MLflow model of that kind: load policy folders you trust (docs/security.md).
 """
 
 from __future__ import annotations
