@@ -365,12 +365,27 @@ def read_weights(blob: bytes, name: str) -> dict[str, th.Tensor]:
     return state
 
 
+def _check_layers(state: dict[str, th.Tensor], net_arch: list[int], name: str) -> None:
+    """ValueError unless ``net_arch`` (SB3's default: two layers of 64) is the hidden layers'
+    sizes in ``policy.pth``: checked before the network is built, so a zip cannot make ccalib
+    allocate a network its weights do not have."""
+    found = re.compile(r"q_net\.q_net\.(\d+)\.weight")
+    layers = sorted((int(m.group(1)), v) for k, v in state.items() if (m := found.fullmatch(k)))
+    sizes = [int(v.shape[0]) for _, v in layers if v.ndim == 2]
+    if sizes[:-1] != list(net_arch):
+        raise ValueError(
+            f"{name}: zip entry {WEIGHTS!r} has hidden layers {sizes[:-1]}, its {DATA!r} "
+            f"entry says net_arch {list(net_arch)}"
+        )
+
+
 def build_model(blob: bytes, name: str, data: ZipData | None = None) -> DQN:
     """The DQN of the zip's algorithm with its weights, on the CPU, built from the readable
     fields and ``policy.pth`` only. Seeds nothing itself, but SB3 draws the initial weights
     (replaced) from torch's global RNG: call it under ``_isolated_global_state``."""
     data = data if data is not None else read_data(blob, name)
     state = read_weights(blob, name)
+    _check_layers(state, data.policy_kwargs.get("net_arch", [64, 64]), name)
     cls = ALGO_CLASSES[data.algo]
     numbers: dict[str, Any] = dict(data.numbers)
     if data.algo != "cql":

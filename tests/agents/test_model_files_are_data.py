@@ -196,6 +196,10 @@ def test_a_needed_field_only_as_a_pickle_is_refused(
         ),
         (lambda d: d["policy_kwargs"].update(custom=1), "policy_kwargs.custom is not one"),
         (lambda d: d["policy_kwargs"].update(net_arch="[16]"), "net_arch is '\\[16\\]'"),
+        (
+            lambda d: d["policy_kwargs"].update(net_arch=[10**6, 10**6]),
+            r"hidden layers \[16\], its 'data' entry says net_arch \[1000000, 1000000\]",
+        ),
         (lambda d: d["observation_space"].update(low="[-4.8 ... -inf]"), "summarised"),
         (lambda d: d["observation_space"].update(low="[1 2]"), "has 2 values; its shape"),
         (lambda d: d["action_space"].update(n="two"), "action_space.n is 'two'"),
@@ -211,6 +215,7 @@ def test_a_needed_field_only_as_a_pickle_is_refused(
         "extractor",
         "unknown-kwarg",
         "net-arch",
+        "net-arch-size",
         "summary",
         "low-size",
         "discrete-n",
