@@ -21,7 +21,15 @@ import pytest
 import torch as th
 from stable_baselines3 import DQN
 
-from ccalib.agents import ALGO_CLASSES, ALGOS, TrainedAgent, q_function, resolve_hparams, train
+from ccalib.agents import (
+    ALGO_CLASSES,
+    ALGOS,
+    ENV_IDS,
+    TrainedAgent,
+    q_function,
+    resolve_hparams,
+    train,
+)
 from ccalib.agents.imported import load_imported, model_info
 
 ENV = "CartPole-v1"
@@ -96,6 +104,22 @@ def test_ccalib_agents_load_with_sb3s_q_values(algo: str) -> None:
     imported = load_imported(blob)
     assert imported.algo == algo and type(imported.model) is ALGO_CLASSES[algo]
     np.testing.assert_array_equal(imported.q_fn()(obs_batch()), want)
+
+
+@pytest.mark.parametrize("env_id", ENV_IDS)
+def test_every_envs_spaces_are_rebuilt_exactly_enough(env_id: str) -> None:
+    """The spaces rebuilt from SB3's text of their bounds are each env's (gymnasium's
+    ``Box ==``), and the Q-values are SB3's."""
+    hp = resolve_hparams(env_id, "dqn", overrides={"total_timesteps": 200, "learning_starts": 100})
+    blob = train(env_id, "dqn", 0, hp).to_bytes()
+    back = TrainedAgent.from_bytes(blob, env_id, "dqn")  # checks the spaces against env_id's
+    space = gym.make(env_id).observation_space
+    assert back.model.observation_space == space
+    np.testing.assert_array_equal(back.model.observation_space.low, space.low)
+    np.testing.assert_array_equal(back.model.observation_space.high, space.high)
+    obs = np.random.default_rng(3).uniform(-1, 1, size=(64, space.shape[0])).astype(np.float32)
+    old = q_function(DQN.load(io.BytesIO(blob), device="cpu"))
+    np.testing.assert_array_equal(back.q_fn()(obs), old(obs))
 
 
 @pytest.mark.parametrize(
