@@ -26,9 +26,9 @@ import numpy as np
 
 from ccalib.calibration.knn import inclusive_bound
 
-LEAF_SIZE = 32
-"""Points per leaf: 16 and 32 measured alike on CartPole and LunarLander states, 8 slower
-(benchmarks/results/ccnn.md)."""
+LEAF_SIZE = 64
+"""Points per leaf. Sliding-midpoint splits with leaves of 64 measured fastest (8 to 128 tried,
+and median splits: 1.2-1.7x slower on LunarLander states, random-policy and trained agents')."""
 _MARGIN = 1e-9
 """Relative margin on squared distances within which a box is still opened."""
 
@@ -37,8 +37,9 @@ class StateTree:
     """kd-tree over (n, d) float64 points with per-point scores, for :meth:`offsets` on
     batches of queries.
 
-    Median splits on the widest side of each box, down to ``leaf_size`` points; each node keeps
-    the bounding box of its points. Built with numpy in O(n log^2 n), deterministic.
+    Sliding-midpoint splits of the widest side of each box (the middle of the side, moved to
+    leave a point on each side), down to ``leaf_size`` points; each node keeps the bounding box
+    of its points. Built with numpy, deterministic.
     """
 
     def __init__(self, points: np.ndarray, scores: np.ndarray, leaf_size: int = LEAF_SIZE) -> None:
@@ -53,6 +54,7 @@ class StateTree:
         lows = [pts.min(axis=0) if n else np.zeros(d)]
         highs = [pts.max(axis=0) if n else np.zeros(d)]
         todo = [0]
+        depth = [0]  # of each node
         while todo:
             node = todo.pop()
             lo, hi = starts[node], stops[node]
@@ -62,7 +64,10 @@ class StateTree:
                 continue  # a leaf (all its points equal when the box is flat)
             part = order[lo:hi]
             order[lo:hi] = part[np.argsort(pts[part, dim], kind="stable")]
-            mid = lo + (hi - lo) // 2
+            # sliding midpoint: split at the middle of the widest side, at least one point a side
+            middle = 0.5 * (lows[node][dim] + highs[node][dim])
+            mid = lo + int(np.searchsorted(pts[order[lo:hi], dim], middle, side="right"))
+            mid = min(max(mid, lo + 1), hi - 1)
             for a, b in ((lo, mid), (mid, hi)):
                 box = pts[order[a:b]]
                 starts.append(a)
@@ -71,6 +76,7 @@ class StateTree:
                 highs.append(box.max(axis=0))
                 children.append([-1, -1])
                 todo.append(len(starts) - 1)
+                depth.append(depth[node] + 1)
             children[node] = [len(starts) - 2, len(starts) - 1]
         self.n = n
         self.points = np.ascontiguousarray(pts[order])
@@ -81,7 +87,7 @@ class StateTree:
         self.lows = np.ascontiguousarray(np.asarray(lows, dtype=np.float64).reshape(-1, d))
         self.highs = np.ascontiguousarray(np.asarray(highs, dtype=np.float64).reshape(-1, d))
         # a depth-first walk holds at most one pending sibling per level, plus the pair pushed
-        self.stack_size = 2 * (math.ceil(math.log2(max(n, 1) / leaf_size + 1)) + 2) + 4
+        self.stack_size = max(depth) + 4
 
     def offsets(
         self, queries: np.ndarray, k: int, rank: int, radius: float, fallback: float

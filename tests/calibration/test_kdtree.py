@@ -173,3 +173,18 @@ def test_the_tree_survives_save_and_load(tmp_path) -> None:
     obs = t.obs[::7] + np.float32(0.01)
     np.testing.assert_array_equal(back.offsets(obs), nn.offsets(obs))
     np.testing.assert_array_equal(back.offsets(obs), _reference(back).offsets(obs))
+
+
+def test_a_deep_unbalanced_tree() -> None:
+    """Sliding-midpoint splits of exponentially spaced points peel one point per level: the
+    walk's stack must hold the whole depth."""
+    points = (2.0 ** np.arange(300))[:, None]
+    scores = np.arange(300.0)
+    tree = StateTree(points, scores, leaf_size=1)
+    assert tree.stack_size > 250
+    queries = np.array([[0.0], [3.0], [2.0**150], [2.0**299]])
+    for radius in (1.0, 2.0**152, np.inf):
+        got, far = tree.offsets(queries, 3, 1, radius, -1.0)
+        want, want_far = _brute(points, scores, queries, 3, 1, radius, -1.0)
+        np.testing.assert_array_equal(far, want_far)
+        np.testing.assert_array_equal(got, want)
