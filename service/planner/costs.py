@@ -30,7 +30,7 @@ from service.planner.jobs import JOB_KINDS, PlannedJob
 #   calibrator's offsets per state (calibration.md, batch 250), times steps per episode
 #   (evaluation.md's; LunarLander: ~340, the trained agents' from the README's protocol cost);
 #   CC-NN's share above "none" scaled by the compiled tree's time over cKDTree's in ccnn.md
-#   (k 50, summed over its three shift values: 0.670, 0.597, 0.807, 0.646 in the order below).
+#   (k 50, summed over its three shift values: 0.568, 0.586, 0.728, 0.533 in the order below).
 BENCHMARK_RATES: dict[tuple[str, str], dict[str, float]] = {
     ("train", "CartPole-v1"): {"dqn": 90 / 50_176, "ddqn": 81 / 50_176, "cql": 75 / 50_176},
     ("train", "MountainCar-v0"): {"dqn": 214 / 120_000, "ddqn": 230 / 120_000, "cql": 259 / 120_000},
@@ -40,10 +40,10 @@ BENCHMARK_RATES: dict[tuple[str, str], dict[str, float]] = {
     ("calibrate", "MountainCar-v0"): {"cc-disc": 5.0e-4, "cc-nn": 6.0e-4},
     ("calibrate", "Acrobot-v1"): {"cc-disc": 5.0e-4, "cc-nn": 1.0e-3},
     ("calibrate", "LunarLander-v3"): {"cc-disc": 1.0e-3, "cc-nn": 1.5e-3},
-    ("evaluate", "CartPole-v1"): {"none": 2.0e-3, "cc-disc": 2.1e-3, "cc-nn": 6.6e-3},
+    ("evaluate", "CartPole-v1"): {"none": 2.0e-3, "cc-disc": 2.1e-3, "cc-nn": 5.9e-3},
     ("evaluate", "MountainCar-v0"): {"none": 6.1e-4, "cc-disc": 6.5e-4, "cc-nn": 2.2e-3},
-    ("evaluate", "Acrobot-v1"): {"none": 2.6e-3, "cc-disc": 2.7e-3, "cc-nn": 1.8e-2},
-    ("evaluate", "LunarLander-v3"): {"none": 1.0e-1, "cc-disc": 1.0e-1, "cc-nn": 1.13e-1},
+    ("evaluate", "Acrobot-v1"): {"none": 2.6e-3, "cc-disc": 2.7e-3, "cc-nn": 1.7e-2},
+    ("evaluate", "LunarLander-v3"): {"none": 1.0e-1, "cc-disc": 1.0e-1, "cc-nn": 1.11e-1},
 }  # fmt: skip
 
 
