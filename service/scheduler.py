@@ -21,7 +21,7 @@ from typing import Any
 
 import ray
 
-from service import stopping
+from service import ray_auth, stopping
 from service.planner.chunks import chunk_widths
 from service.planner.plan import plan
 from service.spec.experiment import ExperimentSpec
@@ -147,14 +147,28 @@ def init_ray(address: str | None = None, num_cpus: int | None = None) -> str:
     if ray.is_initialized():
         return "Ray: already initialised in this process"
     target, why = ray_target(address)
+    log = logging.getLogger("ccalib.ray")  # ccalib's own warnings reach stderr (service.cli.logs)
+    if (unreadable := ray_auth.token_file_warning()) is not None:
+        log.warning(unreadable)
     if target is not None:
+        ray_auth.check_client_token(target)  # RayAuthError: one line, before any connection
         # a cluster on this machine: the driver is one of its nodes' hosts, by its address
         local = {"_node_ip_address": target.rpartition(":")[0]} if why == LOCAL_CLUSTER else {}
-        ray.init(address=target, log_to_driver=False, **local)
+        try:
+            ray.init(address=target, log_to_driver=False, **local)
+        except Exception as exc:
+            if ray_auth.is_auth_error(exc):  # a token the cluster refuses: one line
+                raise ray_auth.refused(target, exc) from None
+            raise
+        if (open_to_all := ray_auth.disabled_warning(f"the cluster at {target}")) is not None:
+            log.warning(open_to_all)
         nodes = sum(1 for n in ray.nodes() if n.get("Alive"))
         return (
             f"Ray: joined the cluster at {target} ({why}): {nodes} node(s), {cluster_cpus()} CPUs"
         )
+    # Ray says so only in the log file; any user of this machine can reach 127.0.0.2
+    if (open_to_all := ray_auth.disabled_warning(f"the local Ray on {LOCAL_NODE_IP}")) is not None:
+        log.warning(open_to_all)
     # "local" never joins a stale cluster left in /tmp/ray by an earlier session
     ray.init(
         address="local",

@@ -26,6 +26,7 @@ from service.cli.common import (
     RayAddress,
     Workspace_,
     exit_if_database_away,
+    exit_if_ray_refuses,
     experiment_or_exit,
     fail,
     open_workspace,
@@ -52,21 +53,26 @@ app.add_typer(db_app, name="db")
 def _execute(specs, ws, ray_address: str | None, num_cpus: int | None, progress: bool) -> int:  # noqa: ANN001
     """Run ``specs`` one after another in one driver and one Ray, printing each report; the
     exit code is 1 when any experiment has a failed job, 128 + N when signal N stopped it."""
+    from service.ray_auth import RayAuthError, check_client_token
     from service.scheduler import init_ray, ray_target
 
     try:  # a cluster address that cannot be joined is refused before anything is written
-        ray_target(ray_address)
+        target, _ = ray_target(ray_address)
     except ValueError as exc:
         raise fail(str(exc), 2) from None
+    if target is not None:  # so is a token missing on this machine (RayAuthError)
+        check_client_token(target)
     # Ctrl-C and SIGTERM (`kill`; `ray job stop` sends it, then SIGKILL after 3 s) ask the
     # driver to stop; it hands its in-flight jobs back at the next safe point (service.stopping)
     with stopping.on_signals() as handlers:
-        with routed_output(ws.logs, (out, err)) as log:  # third-party output: the log file only
+        # third-party output: the log file only (none kept when the cluster refuses the token)
+        with routed_output(ws.logs, (out, err), discard_on=(RayAuthError,)) as log:
             store = ws.store()
             # every path is absolute from here on; a Ray job's working dir (the cwd) can be
             # cleaned up under a long-running driver, so the driver works from its workspace
             os.chdir(ws.root)
             tracker = ws.tracker()
+            # a cluster that refuses the token: RayAuthError, one line (exit_if_ray_refuses)
             out.print(init_ray(ray_address, num_cpus=num_cpus), markup=False, highlight=False)
             handlers.take_back()  # ray.init replaced the SIGTERM handler with its own
             try:
@@ -153,7 +159,11 @@ def run(
         raise fail(
             f"two specs are named {twice!r} ({paths}); each experiment needs its own name", 2
         )
-    with exit_if_database_away(specs[0].name), open_workspace(workspace, db, mlflow) as ws:
+    with (
+        exit_if_database_away(specs[0].name),
+        open_workspace(workspace, db, mlflow) as ws,
+        exit_if_ray_refuses(),
+    ):
         code = _execute(specs, ws, ray_address, num_cpus, progress)
     raise typer.Exit(code)
 
@@ -208,20 +218,32 @@ def submit(
     for flag, value in (("--workspace", workspace), ("--db", db), ("--mlflow", mlflow)):
         if value is not None:
             entry += [flag, str(value)]
+    from service import ray_auth
+
+    if (unreadable := ray_auth.token_file_warning()) is not None:
+        err.print(f"warning: {unreadable}", markup=False, highlight=False)
     job_id = None
     deadline = time.monotonic() + 90
     while job_id is None:
-        try:
+        try:  # Ray's client sends this machine's token (RAY_AUTH_TOKEN[_PATH], ~/.ray/auth_token)
+            ray_auth.check_client_token(address)
             job_id = JobSubmissionClient(address).submit_job(
                 entrypoint=" ".join(shlex.quote(x) for x in entry),
                 runtime_env={"working_dir": str(working_dir), "excludes": SUBMIT_EXCLUDES},
             )
+        except ray_auth.RayAuthError as exc:
+            raise fail(f"error: {exc}", 1) from None
         except Exception as exc:  # noqa: BLE001 — any connection or submission error
+            if ray_auth.is_auth_error(exc):
+                raise fail(f"error: {ray_auth.refused(address, exc)}", 1) from None
             # a head node that just started has no job agent yet: wait for it a little
             if "No available agent" in str(exc) and time.monotonic() < deadline:
                 time.sleep(2)
                 continue
-            raise fail(f"--address {address}: cannot submit the job: {exc}", 1) from None
+            why = " ".join(str(exc).split())  # one line
+            raise fail(f"--address {address}: cannot submit the job: {why}", 1) from None
+    if (open_to_all := ray_auth.disabled_warning(f"the cluster at {address}")) is not None:
+        err.print(f"warning: {open_to_all}", markup=False, highlight=False)
     out.print(f"submitted Ray job {job_id}", markup=False)
     out.print(f"follow its logs:  ray job logs --follow {job_id} --address {address}", markup=False)
     out.print(f"its status:       ray job status {job_id} --address {address}", markup=False)
@@ -248,7 +270,8 @@ def resume(
             store.unblock(exp.id)
         spec = ExperimentSpec.model_validate(exp.spec)
         spec.imported_models()  # model files are read before the driver leaves the cwd
-        code = _execute([spec], ws, ray_address, num_cpus, progress)
+        with exit_if_ray_refuses():
+            code = _execute([spec], ws, ray_address, num_cpus, progress)
     raise typer.Exit(code)
 
 
@@ -347,6 +370,7 @@ def sweep(
     """Ray Tune over calibration hyperparameters on an experiment's trained agents."""
     import logging
 
+    from service.ray_auth import RayAuthError
     from service.store.database import sqlite_database
     from service.sweeps.report import build_sweep_report, write_sweep_report
     from service.sweeps.run import run_sweep
@@ -360,11 +384,14 @@ def sweep(
         if db_file and not Path(db_file).exists():  # nothing to sweep over: write nothing
             why = f"no results database at {db_file}: run the experiment first"
             raise SpecError([("experiment", why)], str(sweep_path))
-        with ws, routed_output(ws.logs, (out, err), discard_on=(SpecError,)) as log:
+        refused = (SpecError, RayAuthError)
+        with ws, routed_output(ws.logs, (out, err), discard_on=refused) as log:
             result = run_sweep(spec, ws, ray_address)
             folder = write_sweep_report(build_sweep_report(ws.store(), spec.name), ws.reports)
     except SpecError as exc:
         raise fail(str(exc), 2) from None
+    except RayAuthError as exc:  # a cluster that refuses the token (or none here): one line
+        raise fail(f"error: {exc}", 1) from None
     except Exception as exc:  # noqa: BLE001 — any runtime failure is exit 1
         logging.getLogger("ccalib.sweep").exception("sweep failed")
         raise fail(f"sweep failed: {type(exc).__name__}: {exc}", 1) from None

@@ -85,6 +85,18 @@ def exit_if_database_away(name: str) -> Iterator[None]:
         ) from None
 
 
+@contextmanager
+def exit_if_ray_refuses() -> Iterator[None]:
+    """Exit 1 with one line, not a traceback, when a Ray cluster refuses this client's token
+    or there is none (:class:`service.ray_auth.RayAuthError`)."""
+    from service.ray_auth import RayAuthError
+
+    try:
+        yield
+    except RayAuthError as exc:
+        raise fail(f"error: {exc}", 1) from None
+
+
 PASSWORD_ON_COMMAND_LINE = (
     "a password on the command line is readable by every user of this machine (ps, "
     "/proc) and in Ray's job list: give the URL without it and the password in the "
