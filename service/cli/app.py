@@ -26,7 +26,7 @@ from service.cli.common import (
     RayAddress,
     Workspace_,
     exit_if_database_away,
-    exit_if_ray_refuses,
+    exit_if_refused,
     experiment_or_exit,
     fail,
     open_workspace,
@@ -55,6 +55,7 @@ def _execute(specs, ws, ray_address: str | None, num_cpus: int | None, progress:
     exit code is 1 when any experiment has a failed job, 128 + N when signal N stopped it."""
     from service.ray_auth import RayAuthError, check_client_token
     from service.scheduler import init_ray, ray_target
+    from service.tracking.access import TrackingAccessError, check_access, refusals_as_errors
 
     try:  # a cluster address that cannot be joined is refused before anything is written
         target, _ = ray_target(ray_address)
@@ -65,14 +66,19 @@ def _execute(specs, ws, ray_address: str | None, num_cpus: int | None, progress:
     # Ctrl-C and SIGTERM (`kill`; `ray job stop` sends it, then SIGKILL after 3 s) ask the
     # driver to stop; it hands its in-flight jobs back at the next safe point (service.stopping)
     with stopping.on_signals() as handlers:
-        # third-party output: the log file only (none kept when the cluster refuses the token)
-        with routed_output(ws.logs, (out, err), discard_on=(RayAuthError,)) as log:
+        # third-party output: the log file only (none kept when Ray or MLflow refuses ccalib)
+        refused = (RayAuthError, TrackingAccessError)
+        with (
+            routed_output(ws.logs, (out, err), discard_on=refused) as log,
+            refusals_as_errors(ws.mlflow_uri),  # a tracking server's 401 / 403: one line
+        ):
+            check_access(ws.mlflow_uri)  # a server's credentials, before anything is written
             store = ws.store()
             # every path is absolute from here on; a Ray job's working dir (the cwd) can be
             # cleaned up under a long-running driver, so the driver works from its workspace
             os.chdir(ws.root)
             tracker = ws.tracker()
-            # a cluster that refuses the token: RayAuthError, one line (exit_if_ray_refuses)
+            # a cluster that refuses the token: RayAuthError, one line (exit_if_refused)
             out.print(init_ray(ray_address, num_cpus=num_cpus), markup=False, highlight=False)
             handlers.take_back()  # ray.init replaced the SIGTERM handler with its own
             try:
@@ -162,7 +168,7 @@ def run(
     with (
         exit_if_database_away(specs[0].name),
         open_workspace(workspace, db, mlflow) as ws,
-        exit_if_ray_refuses(),
+        exit_if_refused(),
     ):
         code = _execute(specs, ws, ray_address, num_cpus, progress)
     raise typer.Exit(code)
@@ -270,7 +276,7 @@ def resume(
             store.unblock(exp.id)
         spec = ExperimentSpec.model_validate(exp.spec)
         spec.imported_models()  # model files are read before the driver leaves the cwd
-        with exit_if_ray_refuses():
+        with exit_if_refused():
             code = _execute([spec], ws, ray_address, num_cpus, progress)
     raise typer.Exit(code)
 
@@ -376,6 +382,7 @@ def sweep(
     from service.sweeps.run import run_sweep
     from service.sweeps.spec import load_sweep
     from service.sweeps.table import sweep_table
+    from service.tracking.access import TrackingAccessError, check_access, refusals_as_errors
 
     try:  # exit 0 when every trial is done, 2 for an invalid sweep (nothing written), else 1
         spec = load_sweep(sweep_path)
@@ -384,13 +391,18 @@ def sweep(
         if db_file and not Path(db_file).exists():  # nothing to sweep over: write nothing
             why = f"no results database at {db_file}: run the experiment first"
             raise SpecError([("experiment", why)], str(sweep_path))
-        refused = (SpecError, RayAuthError)
-        with ws, routed_output(ws.logs, (out, err), discard_on=refused) as log:
+        refused = (SpecError, RayAuthError, TrackingAccessError)
+        with (
+            ws,
+            routed_output(ws.logs, (out, err), discard_on=refused) as log,
+            refusals_as_errors(ws.mlflow_uri),
+        ):
+            check_access(ws.mlflow_uri)
             result = run_sweep(spec, ws, ray_address)
             folder = write_sweep_report(build_sweep_report(ws.store(), spec.name), ws.reports)
     except SpecError as exc:
         raise fail(str(exc), 2) from None
-    except RayAuthError as exc:  # a cluster that refuses the token (or none here): one line
+    except (RayAuthError, TrackingAccessError) as exc:  # Ray or MLflow refused: one line
         raise fail(f"error: {exc}", 1) from None
     except Exception as exc:  # noqa: BLE001 — any runtime failure is exit 1
         logging.getLogger("ccalib.sweep").exception("sweep failed")

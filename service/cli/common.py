@@ -86,14 +86,16 @@ def exit_if_database_away(name: str) -> Iterator[None]:
 
 
 @contextmanager
-def exit_if_ray_refuses() -> Iterator[None]:
+def exit_if_refused() -> Iterator[None]:
     """Exit 1 with one line, not a traceback, when a Ray cluster refuses this client's token
-    or there is none (:class:`service.ray_auth.RayAuthError`)."""
+    or there is none (:class:`service.ray_auth.RayAuthError`), or an MLflow tracking server
+    refuses the user (:class:`service.tracking.access.TrackingAccessError`)."""
     from service.ray_auth import RayAuthError
+    from service.tracking.access import TrackingAccessError
 
     try:
         yield
-    except RayAuthError as exc:
+    except (RayAuthError, TrackingAccessError) as exc:
         raise fail(f"error: {exc}", 1) from None
 
 

@@ -79,7 +79,7 @@ def routed_output(
     first one with ``stderr=True`` prints ccalib's own warnings and errors. Yields the log
     file's path (named on stderr too if an error ends the block); an exception of a
     ``discard_on`` type (invalid input: nothing is written) deletes it again."""
-    made = not folder.exists()
+    made = [p for p in (folder, *folder.parents) if not p.exists()]  # deepest first
     folder.mkdir(parents=True, exist_ok=True)
     prune_logs(folder, KEEP_LOGS - 1)
     path = new_log_path(folder)
@@ -103,8 +103,10 @@ def routed_output(
                     sys.modules["ray"].shutdown()
     except discard_on:
         path.unlink(missing_ok=True)
-        if made and not any(folder.iterdir()):
-            folder.rmdir()
+        for made_here in made:  # the folders made for the log (the workspace too), if empty
+            if any(made_here.iterdir()):
+                break
+            made_here.rmdir()
         raise
 
 
