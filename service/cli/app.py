@@ -353,15 +353,24 @@ def query(
     fmt: Annotated[Format, typer.Option("--format", help="Output format")] = Format.table,
     workspace: Workspace_ = None,
     db: Db = None,
+    timeout: Annotated[
+        float, typer.Option(min=0.001, help="Seconds before the database cancels the query")
+    ] = 60.0,
+    max_rows: Annotated[int, typer.Option(min=1, help="Rows shown at most")] = 100_000,
 ) -> None:
     """Run a read-only SQL query against the results database (writes are refused)."""
-    from service.store.user_sql import ReadOnlyError, run_query
+    from service.store.user_sql import Limits, QueryTimeout, ReadOnlyError, run_query
 
     ws = open_workspace(workspace, db, None)
     try:
-        df = run_query(ws.db_url, sql)
+        df = run_query(ws.db_url, sql, Limits(timeout_s=timeout, max_rows=max_rows))
     except ReadOnlyError as exc:
         raise fail(str(exc), 2) from None
+    except QueryTimeout as exc:
+        raise fail(f"error: {exc}", 1) from None
+    if df.attrs.get("truncated"):
+        err.print(f"warning: the query returned more than {max_rows} rows: only the first "
+                  f"{max_rows} are shown (--max-rows)", markup=False, highlight=False)  # fmt: skip
     emit(df, fmt, None)
 
 
@@ -458,6 +467,25 @@ def ui(
         server.terminate()
         code = server.wait()
     raise typer.Exit(code)
+
+
+@db_app.command("init-roles")
+def db_init_roles(workspace: Workspace_ = None, db: Db = None) -> None:
+    """Create the PostgreSQL roles ccalib_owner (migrations), ccalib_driver (rows) and
+    ccalib_reader (SELECT only, used by `ccalib query`); run as the database's admin."""
+    from service.store.roles import RolesError, init_roles
+
+    ws = open_workspace(workspace, db, None)
+    try:
+        lines = init_roles(ws.db_url)
+    except RolesError as exc:
+        code = 2 if "need PostgreSQL" in str(exc) else 1
+        raise fail(f"--db {ws.db_shown}: {exc}", code) from None
+    for line in lines:
+        out.print(line, markup=False, highlight=False)
+    out.print("set each role's password as the admin (psql: \\password ROLE); then give "
+              "--db postgresql://ROLE@HOST/DB with the password in ~/.pgpass", markup=False,
+              highlight=False)  # fmt: skip
 
 
 @db_app.command("upgrade")

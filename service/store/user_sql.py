@@ -11,11 +11,15 @@ guard is layered, and the database itself enforces every layer that matters:
   ``VACUUM``, ``COPY``, ``DO`` or DDL;
 * PostgreSQL: ccalib opens the transaction ``READ ONLY`` and takes its snapshot before the
   user's statement runs (after which the server refuses to make it read-write), switches to a
-  role that holds only ``SELECT`` where the connecting user may create one, and refuses the
+  role that holds only ``SELECT`` (``ccalib db init-roles``'s ``ccalib_reader`` when the user
+  is its member, else one it creates where the connecting user may), and refuses the
   built-in functions that act outside the transaction (``set_config``, ``pg_terminate_backend``,
   large objects, advisory locks, dynamic SQL such as ``query_to_xml``);
 * SQLite: the file is opened ``mode=ro``, ``PRAGMA query_only=ON`` is set, and an authorizer
   lets the statement only read (no ``ATTACH``, temporary tables, writes or transaction control).
+
+A time limit (PostgreSQL's ``statement_timeout``, SQLite's progress handler) and a row limit
+(:class:`Limits`; ``ccalib query`` sets both) bound what one query costs the database.
 """
 
 from __future__ import annotations
@@ -23,6 +27,8 @@ from __future__ import annotations
 import contextlib
 import re
 import sqlite3
+import time
+from dataclasses import dataclass
 from typing import Any
 
 import pandas as pd
@@ -70,8 +76,22 @@ class ReadOnlyError(ValueError):
     """The statement was refused (a write, or invalid SQL)."""
 
 
-def run_query(db_url: str, sql: str) -> pd.DataFrame:
+class QueryTimeout(RuntimeError):
+    """The statement ran past its time limit and was cancelled by the database."""
+
+
+@dataclass(frozen=True)
+class Limits:
+    """A query's time limit (seconds; None: none) and row limit (None: every row). A result
+    past ``max_rows`` is cut there and its frame says so (``df.attrs["truncated"]``)."""
+
+    timeout_s: float | None = None
+    max_rows: int | None = None
+
+
+def run_query(db_url: str, sql: str, limits: Limits | None = None) -> pd.DataFrame:
     """Run one read-only SQL statement; returns its rows as a DataFrame (empty for none)."""
+    limits = limits or Limits()
     try:
         engine = make_engine(db_url, readonly=True)
     except FileNotFoundError as exc:
@@ -80,18 +100,18 @@ def run_query(db_url: str, sql: str) -> pd.DataFrame:
     _check_is_query(sql, backend)
     try:
         if backend == "sqlite":
-            return _run_sqlite(engine, sql)
+            return _run_sqlite(engine, sql, limits)
         if backend == "postgresql":
-            return _run_postgres(engine, db_url, sql)
+            return _run_postgres(engine, db_url, sql, limits)
         raise ReadOnlyError(f"query refused: read-only queries support SQLite and PostgreSQL, "
                             f"not {backend}")  # fmt: skip
     finally:
         engine.dispose()
 
 
-def read_table(db_url: str, sql: str) -> pd.DataFrame:
+def read_table(db_url: str, sql: str, limits: Limits | None = None) -> pd.DataFrame:
     """The Python helper: ``read_table(url, "SELECT * FROM ratios")`` -> DataFrame."""
-    return run_query(db_url, sql)
+    return run_query(db_url, sql, limits)
 
 
 def _refused(reason: object) -> ReadOnlyError:
@@ -154,11 +174,21 @@ def _check_is_query(sql: str, backend: str) -> None:
             raise _refused(f"{word}() acts outside a read-only transaction")
 
 
-def _frame(cursor: Any) -> pd.DataFrame:
+def _frame(cursor: Any, max_rows: int | None = None) -> pd.DataFrame:
     if cursor.description is None:
         return pd.DataFrame()
     columns = [d[0] for d in cursor.description]
-    return pd.DataFrame(cursor.fetchall(), columns=columns)
+    rows = cursor.fetchall() if max_rows is None else cursor.fetchmany(max_rows + 1)
+    truncated = max_rows is not None and len(rows) > max_rows
+    df = pd.DataFrame(rows[:max_rows] if truncated else rows, columns=columns)
+    df.attrs["truncated"] = truncated
+    return df
+
+
+def _timed_out(limits: Limits) -> QueryTimeout:
+    return QueryTimeout(
+        f"query stopped: it ran longer than its time limit of {limits.timeout_s:g} s (--timeout)"
+    )
 
 
 # --- SQLite ----------------------------------------------------------------------------------
@@ -173,23 +203,30 @@ def _sqlite_authorizer(action: int, arg1: str | None, *_: Any) -> int:
     return sqlite3.SQLITE_DENY
 
 
-def _run_sqlite(engine: Any, sql: str) -> pd.DataFrame:
-    """The statement on a ``mode=ro`` connection with ``query_only`` and the authorizer."""
+def _run_sqlite(engine: Any, sql: str, limits: Limits) -> pd.DataFrame:
+    """The statement on a ``mode=ro`` connection with ``query_only`` and the authorizer; a
+    progress handler interrupts it past the time limit."""
     raw = engine.raw_connection()
     conn: sqlite3.Connection = raw.driver_connection
+    deadline = None if limits.timeout_s is None else time.monotonic() + limits.timeout_s
     try:
         conn.execute("PRAGMA query_only=ON")
         conn.set_authorizer(_sqlite_authorizer)
+        if deadline is not None:
+            conn.set_progress_handler(lambda: int(time.monotonic() > deadline), 10_000)
         try:
             cursor = conn.execute(sql)  # refuses a second statement
-            df = _frame(cursor)
+            df = _frame(cursor, limits.max_rows)
         except (sqlite3.Error, sqlite3.Warning) as exc:
+            if deadline is not None and time.monotonic() > deadline and "interrupt" in str(exc):
+                raise _timed_out(limits) from None
             raise _refused(exc) from None
         if conn.in_transaction:
             raise _refused("the statement opened a transaction")
         return df
     finally:
         conn.set_authorizer(None)
+        conn.set_progress_handler(None, 0)
         raw.invalidate()  # never back to the pool
 
 
@@ -241,9 +278,11 @@ def _try(conn: psycopg.Connection[Any], stmt: pgsql.Composable) -> None:
         conn.execute(stmt)
 
 
-def _run_postgres(engine: Any, db_url: str, sql: str) -> pd.DataFrame:
-    """The statement in a read-only transaction ccalib opened, as the reader role if it can."""
-    use_role = ensure_reader_role(db_url)
+def _run_postgres(engine: Any, db_url: str, sql: str, limits: Limits) -> pd.DataFrame:
+    """The statement in a read-only transaction ccalib opened, as a reader role if it can:
+    ``ccalib db init-roles``'s :data:`~service.store.roles.READER` when the user is its
+    member, else :data:`READER_ROLE` where the user may create it."""
+    role = _init_roles_reader(engine) or (READER_ROLE if ensure_reader_role(db_url) else None)
     raw = engine.raw_connection()
     conn: psycopg.Connection[Any] = raw.driver_connection
     try:
@@ -252,14 +291,21 @@ def _run_postgres(engine: Any, db_url: str, sql: str) -> pd.DataFrame:
             conn.autocommit = False
             conn.read_only = True  # psycopg opens the transaction with BEGIN READ ONLY
             conn.execute("SET TRANSACTION READ ONLY")
-            if use_role:
-                _set_reader_role(conn)
+            if role is not None:
+                _set_reader_role(conn, role)
+            if limits.timeout_s is not None:
+                ms = max(1, round(limits.timeout_s * 1000))
+                conn.execute(
+                    pgsql.SQL("SET LOCAL statement_timeout = {}").format(pgsql.Literal(ms))
+                )
             conn.execute("SET LOCAL ccalib.query_guard = 'on'")  # gone if the transaction ends
             conn.execute("SELECT 1")  # the snapshot: now the server refuses READ WRITE
             conn.prepare_threshold = 0
             cursor = conn.cursor()
             cursor.execute(sql, prepare=True)  # extended protocol: one statement only
-            df = _frame(cursor)
+            df = _frame(cursor, limits.max_rows)
+        except psycopg.errors.QueryCanceled:
+            raise _timed_out(limits) from None
         except psycopg.Error as exc:
             raise _refused(_pg_reason(exc)) from None
         if not _still_guarded(conn):
@@ -281,10 +327,31 @@ def _still_guarded(conn: psycopg.Connection[Any]) -> bool:
     return row is not None and row[0] == "on"
 
 
-def _set_reader_role(conn: psycopg.Connection[Any]) -> None:
-    """``SET LOCAL ROLE`` to the reader role, unless the user isn't allowed (then no change)."""
+def _init_roles_reader(engine: Any) -> str | None:
+    """The read-only role of ``ccalib db init-roles`` if it exists and the connecting user is
+    a member of it (its driver and owner roles are), else None."""
+    from service.store.roles import READER
+
+    raw = engine.raw_connection()
+    conn: psycopg.Connection[Any] = raw.driver_connection
+    try:
+        conn.rollback()
+        row = conn.execute(
+            "SELECT pg_has_role(current_user, oid, 'MEMBER') FROM pg_roles WHERE rolname = %s",
+            [READER],
+        ).fetchone()
+        conn.rollback()
+        return READER if row is not None and row[0] else None
+    except psycopg.Error:
+        return None
+    finally:
+        raw.invalidate()
+
+
+def _set_reader_role(conn: psycopg.Connection[Any], role: str = READER_ROLE) -> None:
+    """``SET LOCAL ROLE`` to ``role``, unless the user isn't allowed (then no change)."""
     with contextlib.suppress(psycopg.Error), conn.transaction():  # a savepoint
-        conn.execute(pgsql.SQL("SET LOCAL ROLE {}").format(pgsql.Identifier(READER_ROLE)))
+        conn.execute(pgsql.SQL("SET LOCAL ROLE {}").format(pgsql.Identifier(role)))
 
 
 def _pg_reason(exc: psycopg.Error) -> str:
