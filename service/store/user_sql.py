@@ -203,9 +203,10 @@ def _sqlite_authorizer(action: int, arg1: str | None, *_: Any) -> int:
     return sqlite3.SQLITE_DENY
 
 
-def _run_sqlite(engine: Any, sql: str, limits: Limits) -> pd.DataFrame:
+def _run_sqlite(engine: Any, sql: str, limits: Limits | None = None) -> pd.DataFrame:
     """The statement on a ``mode=ro`` connection with ``query_only`` and the authorizer; a
     progress handler interrupts it past the time limit."""
+    limits = limits or Limits()
     raw = engine.raw_connection()
     conn: sqlite3.Connection = raw.driver_connection
     deadline = None if limits.timeout_s is None else time.monotonic() + limits.timeout_s
@@ -278,10 +279,11 @@ def _try(conn: psycopg.Connection[Any], stmt: pgsql.Composable) -> None:
         conn.execute(stmt)
 
 
-def _run_postgres(engine: Any, db_url: str, sql: str, limits: Limits) -> pd.DataFrame:
+def _run_postgres(engine: Any, db_url: str, sql: str, limits: Limits | None = None) -> pd.DataFrame:
     """The statement in a read-only transaction ccalib opened, as a reader role if it can:
     ``ccalib db init-roles``'s :data:`~service.store.roles.READER` when the user is its
     member, else :data:`READER_ROLE` where the user may create it."""
+    limits = limits or Limits()
     role = _init_roles_reader(engine) or (READER_ROLE if ensure_reader_role(db_url) else None)
     raw = engine.raw_connection()
     conn: psycopg.Connection[Any] = raw.driver_connection
