@@ -2,8 +2,9 @@
 ``RAY_AUTH_MODE=token`` and a token file of the test's own (``RAY_AUTH_TOKEN_PATH``). Its Jobs
 API refuses an HTTP request without the token; ``ccalib submit`` with the token runs the tiny
 experiment; without it, or with a wrong one, ``ccalib submit`` and ``ccalib run --ray-address``
-say so in one line and exit 1. And the cluster config in deploy/ is valid for this Ray and keeps
-token authentication on."""
+say so in one line and exit 1. A driver's local Ray without token authentication, and a token
+file others can read, are warned about on stderr. And the cluster config in deploy/ is valid
+for this Ray and keeps token authentication on."""
 
 from __future__ import annotations
 
@@ -166,3 +167,35 @@ def test_token_auth_cluster_refuses_strangers_and_runs_a_submitted_experiment(
     with Store(sqlite_url(workspace / "results.db")) as store:
         jobs = store.jobs()
     assert len(jobs) == 12 and {j.status for j in jobs} == {"done"}
+
+
+@pytest.mark.integration
+def test_ray_without_token_authentication_is_said_on_stderr(tmp_path: Path) -> None:
+    """With RAY_AUTH_MODE=disabled, the private local Ray a driver starts is open to every
+    user of the machine: ccalib says so on stderr (Ray's own warning goes to the log file)."""
+    spec = {**TINY_SPEC, "name": "tiny-no-token"}
+    spec["agents"] = {**TINY_SPEC["agents"], "seeds": 1}
+    spec["calibration"] = {**TINY_SPEC["calibration"],
+                           "methods": TINY_SPEC["calibration"]["methods"][:1]}  # fmt: skip
+    path = tmp_path / "tiny-no-token.yaml"
+    path.write_text(yaml.safe_dump(spec))
+    proc = _ccalib(["run", str(path), "-w", str(tmp_path / "ws"), "--num-cpus", "1",
+                    "--no-progress"], _client_env(RAY_AUTH_MODE="disabled"))  # fmt: skip
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    warning = ("warning: Ray token authentication is disabled (RAY_AUTH_MODE=disabled) for "
+               f"the local Ray on {HEAD_IP}: anyone who can reach its ports")  # fmt: skip
+    assert warning in proc.stderr, proc.stderr
+
+
+def test_a_token_file_others_can_read_is_warned_about(tmp_path: Path) -> None:
+    token = tmp_path / "auth_token"
+    token.write_text("some-token")
+    token.chmod(0o644)
+    proc = _ccalib(["submit", str(ROOT / "experiments" / "thesis" / "cartpole-dqn.yaml"),
+                    "--address", "http://127.0.0.1:9", "--working-dir", str(ROOT)],
+                   _client_env(RAY_AUTH_TOKEN_PATH=str(token)))  # fmt: skip
+    assert proc.returncode == 1
+    assert (
+        f"warning: the Ray authentication token file {token} can be read by other users "
+        "(mode 0644)" in proc.stderr
+    ), proc.stderr
