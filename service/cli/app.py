@@ -53,12 +53,13 @@ app.add_typer(db_app, name="db")
 def _execute(specs, ws, ray_address: str | None, num_cpus: int | None, progress: bool) -> int:  # noqa: ANN001
     """Run ``specs`` one after another in one driver and one Ray, printing each report; the
     exit code is 1 when any experiment has a failed job, 128 + N when signal N stopped it."""
-    from service.ray_auth import RayAuthError, check_client_token
+    from service.ray_auth import RayAuthError, check_client_token, token_auth_enabled
     from service.scheduler import init_ray, ray_target
     from service.tracking.access import TrackingAccessError, check_access, refusals_as_errors
 
     try:  # a cluster address that cannot be joined is refused before anything is written
         target, _ = ray_target(ray_address)
+        token_auth_enabled()  # so is a RAY_AUTH_MODE Ray does not know (ValueError)
     except ValueError as exc:
         raise fail(str(exc), 2) from None
     if target is not None:  # so is a token missing on this machine (RayAuthError)
@@ -226,6 +227,10 @@ def submit(
             entry += [flag, str(value)]
     from service import ray_auth
 
+    try:
+        ray_auth.token_auth_enabled()
+    except ValueError as exc:  # a RAY_AUTH_MODE Ray does not know: its own message names it
+        raise fail(str(exc), 2) from None
     if (unreadable := ray_auth.token_file_warning()) is not None:
         err.print(f"warning: {unreadable}", markup=False, highlight=False)
     job_id = None

@@ -199,3 +199,14 @@ def test_a_token_file_others_can_read_is_warned_about(tmp_path: Path) -> None:
         f"warning: the Ray authentication token file {token} can be read by other users "
         "(mode 0644)" in proc.stderr
     ), proc.stderr
+
+
+def test_an_unknown_ray_auth_mode_is_invalid_input(tmp_path: Path) -> None:
+    spec = tmp_path / "tiny.yaml"
+    spec.write_text(yaml.safe_dump(TINY_SPEC))
+    for args in (["submit", str(spec), "--address", "http://127.0.0.1:9", "--working-dir",
+                  str(tmp_path)], ["run", str(spec), "-w", str(tmp_path / "ws")]):  # fmt: skip
+        proc = _ccalib(args, _client_env(RAY_AUTH_MODE="tokn"))
+        assert proc.returncode == 2, proc.stdout + proc.stderr
+        assert "Invalid RAY_AUTH_MODE 'tokn': set it to 'token' or 'disabled'" in proc.stderr
+    assert not (tmp_path / "ws").exists()
