@@ -27,6 +27,8 @@ EXPECTED = {
     ("plan", "--cpus"): (["x.yaml"], 1, None),
     ("calibrate", "--transitions"): (["m.zip", "--env", "CartPole-v1", "--out", "o"], 10, None),
     ("calibrate", "--seed"): (["m.zip", "--env", "CartPole-v1", "--out", "o"], 0, None),
+    ("query", "--timeout"): (["SELECT 1"], 0.001, None),
+    ("query", "--max-rows"): (["SELECT 1"], 1, None),
 }
 FUZZ = settings(max_examples=int(os.environ.get("CCALIB_FUZZ_EXAMPLES", 50)), deadline=None)
 
@@ -65,18 +67,29 @@ def test_every_numeric_option_has_its_range() -> None:
         assert (option.min, option.max) == (low, high), key
 
 
-def _invoke(command: str, flag: str, value: int) -> tuple[int, str]:
+def _invoke(command: str, flag: str, value: float) -> tuple[int, str]:
     args, _, _ = EXPECTED[(command, flag)]
     result = CliRunner().invoke(app, [*command.split(), *args, flag, str(value)])
     # the message as one line: without the error panel's frame and line breaks
     return result.exit_code, re.sub(r"[\s│╭╮╰╯─]+", " ", result.output)
 
 
-def _outside(low: int, high: int | None) -> st.SearchStrategy[tuple[int, str]]:
-    below = st.integers(low - 10**9, low - 1).map(lambda v: (v, f"greater than or equal to {low}"))
+def _numbers(low: float, high: float, below: bool = False) -> st.SearchStrategy[float]:
+    """ints in [low, high], or finite floats when either end is a float (``below``: the floats
+    under ``high``, the numbers outside a range that starts there)."""
+    if isinstance(low, float) or isinstance(high, float):
+        return st.floats(low, high, allow_nan=False, allow_infinity=False, exclude_max=below)
+    return st.integers(int(low), int(high))
+
+
+def _outside(low: float, high: float | None) -> st.SearchStrategy[tuple[float, str]]:
+    step = 0 if isinstance(low, float) else 1
+    below = _numbers(low - 10**9, low - step, below=step == 0).map(
+        lambda v: (v, f"greater than or equal to {low}")
+    )
     if high is None:
         return below
-    above = st.integers(high + 1, high + 10**9).map(lambda v: (v, f"less than or equal to {high}"))
+    above = _numbers(high + step, high + 10**9).map(lambda v: (v, f"less than or equal to {high}"))
     return below | above
 
 
@@ -89,7 +102,7 @@ def test_a_value_outside_the_range_exits_2_naming_the_option_and_the_bound(
 
     @FUZZ
     @given(_outside(low, high))
-    def check(case: tuple[int, str]) -> None:
+    def check(case: tuple[float, str]) -> None:
         value, bound = case
         code, said = _invoke(command, flag, value)
         assert code == 2, said
@@ -112,8 +125,8 @@ def test_a_value_inside_the_range_is_accepted(key: tuple[str, str]) -> None:
         click_command = click_command.commands[part]  # type: ignore[attr-defined]
 
     @FUZZ
-    @given(st.integers(low, high if high is not None else low + 10**6))
-    def check(value: int) -> None:
+    @given(_numbers(low, high if high is not None else low + 10**6))
+    def check(value: float) -> None:
         ctx = click_command.make_context(command, [*args, flag, str(value)])
         assert value in ctx.params.values()
 
