@@ -12,6 +12,7 @@ in every MLflow model of that kind: load policy folders you trust (docs/security
 from __future__ import annotations
 
 import json
+import logging
 from pathlib import Path
 from typing import Any
 
@@ -82,14 +83,21 @@ def save_calibrated_policy(
         loaded = CalibratedPolicy()  # to compute the signature; the saved one stays empty
         loaded.load_context(type("Context", (), {"artifacts": artifacts})())
         signature = infer_signature(example, loaded.predict(None, example))
-        mlflow.pyfunc.save_model(
-            path=str(target),
-            python_model=str(MODEL_CODE),  # models from code: no pickled object
-            artifacts=artifacts,
-            signature=signature,
-            input_example=example,
-            pip_requirements=REQUIREMENTS,
-        )
+        # MLflow logs "Validating input example against model signature" at INFO: not news
+        quiet = logging.getLogger("mlflow.pyfunc")
+        level = quiet.level
+        quiet.setLevel(max(level, logging.WARNING))
+        try:
+            mlflow.pyfunc.save_model(
+                path=str(target),
+                python_model=str(MODEL_CODE),  # models from code: no pickled object
+                artifacts=artifacts,
+                signature=signature,
+                input_example=example,
+                pip_requirements=REQUIREMENTS,
+            )
+        finally:
+            quiet.setLevel(level)
 
 
 def log_calibrated_policy(

@@ -106,6 +106,7 @@ def test_calibrate_never_runs_a_payload(model_zip: bytes, tmp_path: Path, field:
                   "--out", str(out))  # fmt: skip
     assert done.returncode == 0, done.stdout + done.stderr
     assert (out / "calibrator").is_dir() and not marker.exists()
+    assert "INFO mlflow" not in done.stderr, done.stderr  # MLflow's chatter stays off the terminal
     # the calibrated policy (an MLflow model holding the zip) loads it as data, too
     policy = mlflow.pyfunc.load_model(str(out / "policy"))
     assert policy.predict(np.zeros((2, 4), np.float32)).shape == (2,)
