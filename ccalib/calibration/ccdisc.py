@@ -282,6 +282,10 @@ class CCDisc(BaseCalibrator):
         codes, actions = np.divmod(self.cell_keys_[cal], self.n_actions)
         n_codes = self._disc.n_codes * self._disc.n_tilings
         self._lookup_dense = n_codes * self.n_actions <= _DENSE_MAX_CELLS
+        disc = self._disc  # a plain grid with float place values: the compiled look-up
+        self._grid_compiled = (
+            isinstance(disc, UniformGrid) and disc.kind == "grid" and disc._place_f is not None
+        )
         if self._lookup_dense:
             rows, n_rows = codes, n_codes
             self._lookup_keys = np.empty(0, dtype=np.int64)
@@ -327,13 +331,12 @@ class CCDisc(BaseCalibrator):
         is True when any tiling's cell fell back.
         """
         self._check_fitted()
-        grid = self._disc
-        if isinstance(grid, UniformGrid) and grid.kind == "grid" and grid._place_f is not None:
+        if self._grid_compiled:
             x = float_obs(obs, self.obs_dim)  # validates the shape of obs
             if abstains(self.fallback_auto_):
                 return abstained_offsets(x.shape[0], self.n_actions)
             return self._grid_lookup(x)
-        codes = grid.state_codes(obs)  # (B, T); validates the shape of obs
+        codes = self._disc.state_codes(obs)  # (B, T); validates the shape of obs
         if abstains(self.fallback_auto_):
             return abstained_offsets(codes.shape[0], self.n_actions)
         rows = self._lookup_rows(codes.T)  # (T, B): reductions over tilings run on slabs
@@ -352,7 +355,7 @@ class CCDisc(BaseCalibrator):
         b = x.shape[0]
         out = np.empty((b, self.n_actions))
         miss = np.empty((b, self.n_actions), dtype=bool)
-        keys = self._lookup_keys[:-1] if not self._lookup_dense else self._lookup_keys
+        keys = self._lookup_keys[:-1]  # without the sentinel (dense: empty, unused)
         _grid_rows_gather(
             np.ascontiguousarray(x),
             grid.lo,
