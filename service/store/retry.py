@@ -62,10 +62,22 @@ TRANSIENT_MESSAGES = (
 
 
 def summary(exc: BaseException) -> str:
-    """``Type: first line of the message`` (SQLAlchemy appends the statement and its
-    parameters on further lines)."""
+    """``Type: first line of the message``. For an error SQLAlchemy wraps, the message is the
+    driver's (``(sqlite3.OperationalError) database is locked``): SQLAlchemy's own text puts
+    notes such as "raised as a result of Query-invoked autoflush" first and the statement and
+    its parameters on further lines."""
+    orig = getattr(exc, "orig", None)
+    if isinstance(orig, BaseException):
+        kind = type(orig)
+        said = f"({kind.__module__}.{kind.__qualname__}) {_first_line(orig)}"
+    else:
+        said = _first_line(exc)
+    return f"{type(exc).__name__}: {said}"
+
+
+def _first_line(exc: BaseException) -> str:
     lines = str(exc).strip().splitlines()
-    return f"{type(exc).__name__}: {lines[0] if lines else ''}"
+    return lines[0] if lines else ""
 
 
 def _chain(exc: BaseException) -> list[BaseException]:

@@ -333,3 +333,36 @@ def _closed_port() -> int:
     from procs import free_port
 
     return free_port()  # nothing listens there once the probe's socket is closed
+
+
+def test_an_outage_is_summarised_by_the_drivers_message(tmp_path: Path) -> None:
+    """A locked SQLite file met by an ORM autoflush: SQLAlchemy's text begins with its note on
+    the autoflush; the summary the driver logs gives the driver's own message instead."""
+    from sqlalchemy import Column, Integer
+    from sqlalchemy.orm import Session, declarative_base
+
+    from service.store.retry import is_transient, summary
+
+    base = declarative_base()
+
+    class Row(base):  # type: ignore[misc, valid-type]
+        __tablename__ = "t"
+        a = Column(Integer, primary_key=True)
+
+    db = tmp_path / "x.db"
+    engine = create_engine(f"sqlite:///{db}", connect_args={"timeout": 0.1})
+    base.metadata.create_all(engine)
+    holder = sqlite3.connect(db, isolation_level=None)
+    holder.execute("BEGIN EXCLUSIVE")
+    try:
+        with Session(engine) as session, pytest.raises(Exception) as locked:
+            session.add(Row(a=1))
+            session.query(Row).all()  # autoflush: the INSERT meets the lock
+    finally:
+        holder.execute("ROLLBACK")
+        holder.close()
+        engine.dispose()
+    assert str(locked.value).splitlines()[0].startswith("(raised as a result of Query-invoked")
+    assert is_transient(locked.value)
+    assert summary(locked.value) == "OperationalError: (sqlite3.OperationalError) database is locked"
+    assert summary(ValueError("first\nsecond")) == "ValueError: first"
