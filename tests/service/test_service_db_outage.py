@@ -364,5 +364,7 @@ def test_an_outage_is_summarised_by_the_drivers_message(tmp_path: Path) -> None:
         engine.dispose()
     assert str(locked.value).splitlines()[0].startswith("(raised as a result of Query-invoked")
     assert is_transient(locked.value)
-    assert summary(locked.value) == "OperationalError: (sqlite3.OperationalError) database is locked"
+    assert (
+        summary(locked.value) == "OperationalError: (sqlite3.OperationalError) database is locked"
+    )
     assert summary(ValueError("first\nsecond")) == "ValueError: first"
