@@ -27,9 +27,12 @@ $(STAMP): pyproject.toml $(LOCK)
 run: $(STAMP)
 	$(BIN)/ccalib run $(SPEC)
 
-# the 30 slowest tests' times follow the results (where a slow CI run spent its time)
+# the suite in TEST_WORKERS processes (pytest-xdist; 0: in this one), an integration module's
+# tests together on one worker (tests/conftest.py); the 30 slowest tests' times follow the
+# results (where a slow CI run spent its time)
+TEST_WORKERS ?= 2
 test: $(STAMP)
-	$(BIN)/python -m pytest -q --durations=30
+	$(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadgroup --durations=30
 
 # the `slow` tests alone (a two-node Ray cluster, a chunked run): CI runs them after `make test`
 test-slow: $(STAMP)

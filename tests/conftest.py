@@ -22,12 +22,21 @@ RAY_ENV = ("RAY_ADDRESS", "RAY_JOB_CONFIG_JSON_ENV_VAR", "RAY_API_SERVER_ADDRESS
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
     """A test that uses the session's Ray (``ray_local``, directly or through a fixture such
     as ``tiny_run``) is an integration test; every integration test without a timeout of its
-    own gets INTEGRATION_TIMEOUT_S."""
+    own gets INTEGRATION_TIMEOUT_S.
+
+    Under pytest-xdist (``make test`` runs ``-n 2 --dist loadgroup``) a session or module
+    fixture is made once per worker that runs a test needing it: so an integration module's
+    tests run together on one worker (its server, cluster or experiment is made once), and
+    the integration modules are handed out first (the longest work first keeps the last
+    worker's tail short); every other test goes to whichever worker is free."""
     for item in items:
         if "ray_local" in getattr(item, "fixturenames", ()):
             item.add_marker(pytest.mark.integration)
-        if item.get_closest_marker("integration") and not item.get_closest_marker("timeout"):
-            item.add_marker(pytest.mark.timeout(INTEGRATION_TIMEOUT_S))
+        if item.get_closest_marker("integration"):
+            if not item.get_closest_marker("timeout"):
+                item.add_marker(pytest.mark.timeout(INTEGRATION_TIMEOUT_S))
+            item.add_marker(pytest.mark.xdist_group(item.nodeid.split("::")[0]))
+    items.sort(key=lambda item: item.get_closest_marker("integration") is None)
 
 
 def _short_temp_dir(prefix: str) -> Path:
