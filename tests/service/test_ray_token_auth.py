@@ -23,7 +23,7 @@ import pytest
 import yaml
 from procs import free_ports, wait_until
 from test_service_cluster import RAY, NodeExited, _node_ports, _stop, _wait_for_dashboard
-from tiny_spec import TINY_SPEC
+from tiny_spec import SMALL_SPEC, TINY_SPEC
 
 from service.store.database import Store, sqlite_url
 
@@ -130,7 +130,7 @@ def test_token_auth_cluster_refuses_strangers_and_runs_a_submitted_experiment(
     assert _status(f"{api}/api/jobs/", token=token) == 200
 
     spec = tmp_path / "tiny-token.yaml"
-    spec.write_text(yaml.safe_dump({**TINY_SPEC, "name": "tiny-token"}))
+    spec.write_text(yaml.safe_dump({**SMALL_SPEC, "name": "tiny-token"}))
     workspace = tmp_path / "ws"
     submit = ["submit", str(spec), "--address", api, "--workspace", str(workspace),
               "--working-dir", str(tmp_path)]  # fmt: skip
@@ -163,20 +163,17 @@ def test_token_auth_cluster_refuses_strangers_and_runs_a_submitted_experiment(
                         "the Ray job to end", interval=2)  # fmt: skip
     logs = client.get_job_logs(job_id)
     assert status == JobStatus.SUCCEEDED, logs
-    assert f"Ray: joined the cluster at {gcs}" in logs and "ran 12 jobs" in logs, logs
+    assert f"Ray: joined the cluster at {gcs}" in logs and "ran 4 jobs" in logs, logs
     with Store(sqlite_url(workspace / "results.db")) as store:
         jobs = store.jobs()
-    assert len(jobs) == 12 and {j.status for j in jobs} == {"done"}
+    assert len(jobs) == 4 and {j.status for j in jobs} == {"done"}
 
 
 @pytest.mark.integration
 def test_ray_without_token_authentication_is_said_on_stderr(tmp_path: Path) -> None:
     """With RAY_AUTH_MODE=disabled, the private local Ray a driver starts is open to every
     user of the machine: ccalib says so on stderr (Ray's own warning goes to the log file)."""
-    spec = {**TINY_SPEC, "name": "tiny-no-token"}
-    spec["agents"] = {**TINY_SPEC["agents"], "seeds": 1}
-    spec["calibration"] = {**TINY_SPEC["calibration"],
-                           "methods": TINY_SPEC["calibration"]["methods"][:1]}  # fmt: skip
+    spec = {**SMALL_SPEC, "name": "tiny-no-token"}
     path = tmp_path / "tiny-no-token.yaml"
     path.write_text(yaml.safe_dump(spec))
     proc = _ccalib(["run", str(path), "-w", str(tmp_path / "ws"), "--num-cpus", "1",

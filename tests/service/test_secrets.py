@@ -20,7 +20,7 @@ from pathlib import Path
 import pytest
 import yaml
 from pg_server import PgServer, pg_bin
-from tiny_spec import TINY_SPEC
+from tiny_spec import SMALL_SPEC, TINY_SPEC
 
 from service.store.urls import has_password, shown_url
 
@@ -104,14 +104,14 @@ def test_a_password_reaches_the_database_and_nothing_else(
     bare = pg.create_database("secret_results", owner=ROLE)  # no password in it
     with_password = bare.replace(f"{ROLE}@", f"{ROLE}:{PASSWORD}@")
     spec_path = tmp_path / "tiny.yaml"
-    spec_path.write_text(yaml.safe_dump(TINY_SPEC))
+    spec_path.write_text(yaml.safe_dump(SMALL_SPEC))
     ws = tmp_path / "ws"
     run = ["run", str(spec_path), "-w", str(ws), "--no-progress", "--num-cpus", "2"]
 
     # 1. the whole URL in the environment
     first = _ccalib(tmp_path, run, _env(tmp_path, CCALIB_DB_URL=with_password))
     assert f"results database: {shown_url(with_password)}" in first, first
-    assert f"{ROLE}:***@127.0.0.1" in first and "ran 12 jobs" in first, first
+    assert f"{ROLE}:***@127.0.0.1" in first and "ran 4 jobs" in first, first
     # 2. a URL without a password, the password in PGPASSWORD (libpq reads it): the same
     # database, every job reused (the keys do not depend on the URL)
     second = _ccalib(tmp_path, [*run, "--db", bare], _env(tmp_path, PGPASSWORD=PASSWORD))
@@ -139,7 +139,7 @@ def test_a_password_reaches_the_database_and_nothing_else(
     # the keys and the spec hash in the database are the spec's own, no URL in them
     import psycopg
 
-    spec = parse_spec(TINY_SPEC)
+    spec = parse_spec(SMALL_SPEC)
     with psycopg.connect(bare, password=PASSWORD) as conn:
         (spec_hash,) = conn.execute("SELECT spec_hash FROM experiments").fetchone() or (None,)
         keys = {k for (k,) in conn.execute("SELECT key FROM jobs").fetchall()}

@@ -24,7 +24,7 @@ from typing import Any
 import pytest
 import yaml
 from procs import cmdline, descendants, free_ports, tasks_under, wait_until
-from tiny_spec import TINY_SPEC
+from tiny_spec import SMALL_SPEC, TINY_SPEC
 
 from service.store.database import Store, sqlite_url
 from service.store.user_sql import run_query
@@ -297,7 +297,7 @@ def test_ray_job_submit_of_ccalib_run_joins_the_cluster(
     address, api, _, _ = shared_cluster
     work = tmp_path / "job"  # the uploaded working dir: the spec alone
     work.mkdir()
-    (work / "tiny-ray-job.yaml").write_text(yaml.safe_dump({**TINY_SPEC, "name": "tiny-ray-job"}))
+    (work / "tiny-ray-job.yaml").write_text(yaml.safe_dump({**SMALL_SPEC, "name": "tiny-ray-job"}))
     workspace = tmp_path / "ws"
     job_id = f"ccalib-test-{uuid.uuid4().hex[:12]}"
     env = {k: v for k, v in os.environ.items() if not k.startswith("RAY_")}  # no $RAY_ADDRESS
@@ -312,11 +312,11 @@ def test_ray_job_submit_of_ccalib_run_joins_the_cluster(
     assert proc.returncode == 0 and status == JobStatus.SUCCEEDED, proc.stderr + logs
     joined = f"Ray: joined the cluster at {address} (RAY_ADDRESS, set by the Ray job this driver"
     assert joined in logs and "private local Ray" not in logs, logs
-    assert "ran 12 jobs" in proc.stdout  # `ray job submit` follows the job's logs to the end
+    assert "ran 4 jobs" in proc.stdout  # `ray job submit` follows the job's logs to the end
     with Store(sqlite_url(workspace / "results.db")) as store:
         experiment, jobs = store.experiment("tiny-ray-job"), store.jobs()
     assert experiment is not None and experiment.status == "done"
-    assert len(jobs) == 12 and {j.status for j in jobs} == {"done"}
+    assert len(jobs) == 4 and {j.status for j in jobs} == {"done"}
     assert {j.node_id for j in jobs} <= _wait_for_nodes(api, 2)  # this cluster's nodes
 
 
@@ -329,7 +329,7 @@ def test_a_driver_joins_the_ray_cluster_running_on_its_machine(
     address, api, _, ray_tmpdir = shared_cluster
     assert (ray_tmpdir / "ray" / "ray_current_cluster").read_text().strip() == address
     spec_path = tmp_path / "tiny-local-cluster.yaml"
-    spec_path.write_text(yaml.safe_dump({**TINY_SPEC, "name": "tiny-local-cluster"}))
+    spec_path.write_text(yaml.safe_dump({**SMALL_SPEC, "name": "tiny-local-cluster"}))
     workspace = tmp_path / "ws"
     env = {k: v for k, v in os.environ.items() if not k.startswith("RAY_")}  # no $RAY_ADDRESS
     env |= {"RAY_USAGE_STATS_ENABLED": "0", "RAY_TMPDIR": str(ray_tmpdir)}
@@ -344,7 +344,7 @@ def test_a_driver_joins_the_ray_cluster_running_on_its_machine(
     with Store(sqlite_url(workspace / "results.db")) as store:
         experiment, jobs = store.experiment("tiny-local-cluster"), store.jobs()
     assert experiment is not None and experiment.status == "done"
-    assert len(jobs) == 12 and {j.status for j in jobs} == {"done"}
+    assert len(jobs) == 4 and {j.status for j in jobs} == {"done"}
     assert {j.node_id for j in jobs} <= _wait_for_nodes(api, 2)  # this cluster's nodes
 
 

@@ -6,7 +6,6 @@ which another user may read only once an admin grants it."""
 
 from __future__ import annotations
 
-import copy
 import json
 import os
 import secrets
@@ -20,7 +19,7 @@ from pathlib import Path
 import pytest
 import yaml
 from procs import mlflow_http
-from tiny_spec import TINY_SPEC
+from tiny_spec import SMALL_SPEC
 
 pytestmark = pytest.mark.integration  # an MLflow server with users and ccalib run against it
 
@@ -85,10 +84,7 @@ def test_a_basic_auth_server_refuses_strangers_and_records_a_users_run(
     for user, password in passwords.items():
         admin.create_user(user, password)
 
-    spec = copy.deepcopy(TINY_SPEC)
-    spec["name"] = "tiny-mlflow-auth"
-    spec["agents"]["seeds"] = 1
-    spec["calibration"]["methods"] = spec["calibration"]["methods"][:1]  # cc-disc
+    spec = {**SMALL_SPEC, "name": "tiny-mlflow-auth"}
     spec_path = tmp_path / "spec.yaml"
     spec_path.write_text(yaml.safe_dump(spec))
     ws_root = tmp_path / "ws"

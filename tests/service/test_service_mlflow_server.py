@@ -4,7 +4,6 @@ artefacts and the report run to the server; ``ccalib ui`` sends the user to the 
 
 from __future__ import annotations
 
-import copy
 import subprocess
 import sys
 from collections.abc import Iterator
@@ -14,7 +13,7 @@ import pytest
 import yaml
 from procs import mlflow_http
 from sqlalchemy import text
-from tiny_spec import TINY_SPEC
+from tiny_spec import SMALL_SPEC
 
 from service.workspace import Workspace
 
@@ -43,10 +42,7 @@ def mlflow_server(tmp_path: Path) -> Iterator[str]:
 def test_a_run_is_tracked_on_an_mlflow_tracking_server(mlflow_server: str, tmp_path: Path) -> None:
     from mlflow.tracking import MlflowClient
 
-    spec = copy.deepcopy(TINY_SPEC)
-    spec["name"] = "tiny-mlflow-server"
-    spec["agents"]["seeds"] = 1
-    spec["calibration"]["methods"] = spec["calibration"]["methods"][:1]  # cc-disc
+    spec = {**SMALL_SPEC, "name": "tiny-mlflow-server"}
     spec_path = tmp_path / "spec.yaml"
     spec_path.write_text(yaml.safe_dump(spec))
     ws_root = tmp_path / "ws"

@@ -11,7 +11,7 @@ from typing import Any
 
 import pytest
 import yaml
-from tiny_spec import TINY_SPEC
+from tiny_spec import SMALL_SPEC, TINY_SPEC
 
 from service.spec.experiment import ExperimentSpec, SpecError, load_spec, parse_spec
 from service.spec.methods import METHOD_SPECS, CCDiscSpec, CCNNSpec, validate_method
@@ -173,11 +173,9 @@ def test_cli_run_checks_every_spec_before_running_any(tmp_path: Path) -> None:
 
 def test_cli_run_runs_several_specs_in_one_driver(tmp_path: Path) -> None:
     first, second = tmp_path / "first.yaml", tmp_path / "second.yaml"
-    small = copy.deepcopy(TINY_SPEC)  # one seed, one method: the command is under test
-    small["agents"]["seeds"] = 1
-    small["calibration"]["methods"] = small["calibration"]["methods"][:1]
-    first.write_text(yaml.safe_dump({**small, "name": "first"}))
-    second.write_text(yaml.safe_dump({**small, "name": "second"}))
+    # one seed, one method: the command is under test
+    first.write_text(yaml.safe_dump({**SMALL_SPEC, "name": "first"}))
+    second.write_text(yaml.safe_dump({**SMALL_SPEC, "name": "second"}))
     ws = tmp_path / "ws"
     proc = _cli(
         "run", str(first), str(second), "-w", str(ws), "--no-progress", cwd=tmp_path, timeout=600

@@ -1,5 +1,7 @@
-"""The smallest honest experiment: two CartPole seeds, two calibrators, two shift values."""
+"""The smallest honest experiment: two CartPole seeds, two calibrators, two shift values;
+and a smaller one for tests of a command or a deployment rather than of the numbers."""
 
+import copy
 from typing import Any
 
 TINY_SPEC: dict[str, Any] = {
@@ -21,3 +23,8 @@ TINY_SPEC: dict[str, Any] = {
     "evaluation": {"episodes": 5, "shift": {"values": [0.5, 1.5]}},
     "report": {"reps": 1000},
 }
+
+# one seed, CC-DISC only: 4 jobs (train, uncalibrated evaluate, calibrate, evaluate)
+SMALL_SPEC: dict[str, Any] = copy.deepcopy(TINY_SPEC)
+SMALL_SPEC["agents"]["seeds"] = 1
+SMALL_SPEC["calibration"]["methods"] = SMALL_SPEC["calibration"]["methods"][:1]
