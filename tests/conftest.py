@@ -26,17 +26,33 @@ def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
 
     Under pytest-xdist (``make test`` runs ``-n 2 --dist loadgroup``) a session or module
     fixture is made once per worker that runs a test needing it: so an integration module's
-    tests run together on one worker (its server, cluster or experiment is made once), and
-    the integration modules are handed out first (the longest work first keeps the last
-    worker's tail short); every other test goes to whichever worker is free."""
+    tests run together on one worker (its server, cluster or experiment is made once), the
+    modules that read the session's tiny experiment on the same worker (it is run once), and
+    these groups are handed out first, the tiny experiment's first (the longest work first
+    keeps the last worker's tail short); every other test goes to whichever worker is free."""
+    reads_tiny = {_module(item) for item in items if "tiny_run" in _fixtures(item)}
     for item in items:
-        if "ray_local" in getattr(item, "fixturenames", ()):
+        if "ray_local" in _fixtures(item):
             item.add_marker(pytest.mark.integration)
         if item.get_closest_marker("integration"):
             if not item.get_closest_marker("timeout"):
                 item.add_marker(pytest.mark.timeout(INTEGRATION_TIMEOUT_S))
-            item.add_marker(pytest.mark.xdist_group(item.nodeid.split("::")[0]))
-    items.sort(key=lambda item: item.get_closest_marker("integration") is None)
+            module = _module(item)
+            item.add_marker(pytest.mark.xdist_group("tiny_run" if module in reads_tiny else module))
+    items.sort(
+        key=lambda item: (
+            item.get_closest_marker("integration") is None,
+            _module(item) not in reads_tiny,
+        )
+    )
+
+
+def _fixtures(item: pytest.Item) -> tuple[str, ...]:
+    return tuple(getattr(item, "fixturenames", ()))
+
+
+def _module(item: pytest.Item) -> str:
+    return item.nodeid.split("::")[0]
 
 
 def _short_temp_dir(prefix: str) -> Path:

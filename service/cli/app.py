@@ -463,7 +463,7 @@ def ui(
 
     for name, url in ui_links(ws.mlflow_uri, f"http://127.0.0.1:{port}"):
         out.print(f"  {name}: {url}", markup=False)
-    server = subprocess.Popen(cmd, env={**os.environ, "MLFLOW_BACKEND_STORE_URI": ws.mlflow_uri})
+    server = subprocess.Popen(cmd, env=ui_environment(ws.mlflow_uri))
     # stopping `ccalib ui` (Ctrl-C or SIGTERM) stops the server it started
     signal.signal(signal.SIGTERM, lambda *_: server.terminate())
     try:
@@ -472,6 +472,18 @@ def ui(
         server.terminate()
         code = server.wait()
     raise typer.Exit(code)
+
+
+JOB_EXECUTION = "MLFLOW_SERVER_ENABLE_JOB_EXECUTION"
+
+
+def ui_environment(store_uri: str) -> dict[str, str]:
+    """The environment of the MLflow server ``ccalib ui`` starts: the store's URI (it may hold
+    a password) in MLFLOW_BACKEND_STORE_URI, not on the command line; and, unless the caller
+    sets it, MLFLOW_SERVER_ENABLE_JOB_EXECUTION=false. MLflow's server jobs (GenAI scorers,
+    prompt optimisation) are nothing ccalib uses, and enabled they are a runner and eight
+    polling job-queue consumers next to the UI (docs/deploy.md: about one CPU core, idle)."""
+    return {JOB_EXECUTION: "false", **os.environ, "MLFLOW_BACKEND_STORE_URI": store_uri}
 
 
 @db_app.command("init-roles")

@@ -106,13 +106,20 @@ def mlflow_http(
     free port) in a process group of its own, yield its base URL once ``/health`` answers
     (~15 s; more on a loaded machine), and always stop the whole group. When the server
     exits saying its port was taken meanwhile, it is started again on another port (up to
-    ``attempts`` times). RuntimeError if it exits otherwise or stays silent."""
+    ``attempts`` times). RuntimeError if it exits otherwise or stays silent. The server runs
+    without MLflow's server jobs, as docs/deploy.md deploys it (ccalib uses none)."""
+    env = {**os.environ, "MLFLOW_SERVER_ENABLE_JOB_EXECUTION": "false"}
     for attempt in range(1, attempts + 1):
         port = free_port()
         cmd = cmd_for(port)
         with log.open("wb") as out:
             server = subprocess.Popen(
-                cmd, stdout=out, stderr=subprocess.STDOUT, cwd=log.parent, start_new_session=True
+                cmd,
+                stdout=out,
+                stderr=subprocess.STDOUT,
+                cwd=log.parent,
+                env=env,
+                start_new_session=True,
             )
         base = f"http://127.0.0.1:{port}"
         try:

@@ -239,7 +239,7 @@ def test_ccalib_ui_serves_the_store_on_loopback_and_stops_with_sigterm(
     import sys
     import urllib.request
 
-    from procs import ADDRESS_IN_USE, free_port, port_refuses, wait_until
+    from procs import ADDRESS_IN_USE, cmdline, descendants, free_port, port_refuses, wait_until
 
     ws = tiny_run["workspace"]
 
@@ -267,6 +267,7 @@ def test_ccalib_ui_serves_the_store_on_loopback_and_stops_with_sigterm(
                 lambda: ui.poll() is not None or experiment_names(port),  # noqa: B023
                 120, lambda: f"the MLflow UI to answer:\n{log.read_text()}", interval=0.5,
             )  # fmt: skip
+            server = [cmdline(p) for p in descendants(ui.pid)]
         finally:
             ui.send_signal(signal.SIGTERM)
             code = ui.wait(timeout=60)
@@ -275,6 +276,9 @@ def test_ccalib_ui_serves_the_store_on_loopback_and_stops_with_sigterm(
             continue
         break
     assert isinstance(names, set) and "tiny" in names, said
+    # no MLflow server jobs (their runner and job-queue consumers): ccalib uses none
+    assert any("uvicorn" in c for c in server), server
+    assert not [c for c in server if "huey" in c or "_job_runner" in c], server
     # SIGTERM is how `ccalib ui` is stopped: it stops the server it started, which exits
     # cleanly, and so does `ccalib ui`
     assert code == 0, said
@@ -297,3 +301,16 @@ def test_policy_model_class_gives_mlflow_no_type_hint_warning() -> None:
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip().splitlines()[-1] == "[]", out.stdout
+
+
+def test_ccalib_ui_turns_mlflow_server_jobs_off_unless_asked(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    from service.cli.app import JOB_EXECUTION, ui_environment
+
+    monkeypatch.delenv(JOB_EXECUTION, raising=False)
+    env = ui_environment("sqlite:////tmp/x/mlflow.db")
+    assert env[JOB_EXECUTION] == "false"
+    assert env["MLFLOW_BACKEND_STORE_URI"] == "sqlite:////tmp/x/mlflow.db"
+    monkeypatch.setenv(JOB_EXECUTION, "true")  # a user who wants them keeps them
+    assert ui_environment("sqlite:////tmp/x/mlflow.db")[JOB_EXECUTION] == "true"
