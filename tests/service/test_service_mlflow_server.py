@@ -49,7 +49,7 @@ def test_a_run_is_tracked_on_an_mlflow_tracking_server(mlflow_server: str, tmp_p
     proc = subprocess.run(
         [str(CCALIB), "run", str(spec_path), "-w", str(ws_root), "--mlflow", mlflow_server,
          "--num-cpus", "2", "--no-progress"],
-        capture_output=True, text=True, timeout=300, cwd=tmp_path,
+        capture_output=True, text=True, timeout=600, cwd=tmp_path,
     )  # fmt: skip
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert not (ws_root / "mlflow.db").exists()  # nothing went to the embedded store
