@@ -108,7 +108,9 @@ def mlflow_http(
     exits saying its port was taken meanwhile, it is started again on another port (up to
     ``attempts`` times). RuntimeError if it exits otherwise or stays silent. The server runs
     without MLflow's server jobs, as docs/deploy.md deploys it (ccalib uses none)."""
-    env = {**os.environ, "MLFLOW_SERVER_ENABLE_JOB_EXECUTION": "false"}
+    from service.cli.app import JOB_EXECUTION
+
+    env = {**os.environ, JOB_EXECUTION: "false"}
     for attempt in range(1, attempts + 1):
         port = free_port()
         cmd = cmd_for(port)
