@@ -1,12 +1,15 @@
 """The cost model behind ``ccalib plan``: CPU time per job and wall time on N CPUs.
 
 A job's CPU time is its size (``units``: env steps to train, transitions to calibrate on,
-episodes to evaluate) times a rate in CPU seconds per unit. The rate of a job's group (kind,
-env, variant: the algo of a train job, the method of a calibrate or evaluate job) is the
-median over finished jobs of that group in the store (:func:`service.store.reads.finished_jobs`);
-with none, the measured rate of another variant of its kind and env times the benchmarks' ratio
-of the two (the median over such variants); with none in the benchmarks, the median of its
-kind and env; with none, :data:`BENCHMARK_RATES` (benchmarks/results/).
+episodes to evaluate, nominal episodes to screen a model-provided agent) times a rate in CPU
+seconds per unit. The rate of a job's group (kind, env, variant: the algo of a train job, the
+method of a calibrate or evaluate job) is the median over finished jobs of that group in the
+store (:func:`service.store.reads.finished_jobs`); with none, the measured rate of another
+variant of its kind and env times the benchmarks' ratio of the two (the median over such
+variants); with none in the benchmarks, the median of its kind and env; with none,
+:data:`BENCHMARK_RATES` (benchmarks/results/). A model-provided agent's "train" job trains
+nothing: it is a group of its own (:data:`SCREEN`), priced per screening episode as an
+uncalibrated evaluation episode of its env, never per env step of a training.
 The wall time on N CPUs is the larger of total / N and the critical path, evaluation jobs
 counted as split along their grid (service/planner/chunks.py). docs/scaling.md checks it.
 """
@@ -47,6 +50,22 @@ BENCHMARK_RATES: dict[tuple[str, str], dict[str, float]] = {
 }  # fmt: skip
 
 
+SCREEN = "screen"
+"""The group kind of a model-provided agent's "train" job (:func:`screens`): it trains
+nothing and runs the given model greedily for ``nominal_episodes`` episodes on the nominal env,
+so its rate is per episode, of the uncalibrated policy (variant ``"none"``), and the rates of
+trainings (per env step) neither price it nor are measured from it."""
+
+
+def benchmark_rates(kind: str, env: str) -> dict[str, float]:
+    """The benchmarks' rates of a group ``kind`` on ``env`` by variant (none: empty); a
+    screening episode (:data:`SCREEN`) is an uncalibrated evaluation episode of the env."""
+    if kind == SCREEN:
+        per_episode = BENCHMARK_RATES.get(("evaluate", env), {}).get("none")
+        return {} if per_episode is None else {"none": per_episode}
+    return BENCHMARK_RATES.get((kind, env), {})
+
+
 DRIVER_S_PER_JOB = 0.24
 """The driver's own seconds per job (claim, submit, record, ratios, MLflow): one process, so a
 serial floor on the wall time; benchmarks/results/scheduler.md, 2 workers + MLflow."""
@@ -54,17 +73,22 @@ serial floor on the wall time; benchmarks/results/scheduler.md, 2 workers + MLfl
 
 @dataclass(frozen=True)
 class Group:
-    kind: str
+    kind: str  # a job kind, or SCREEN
     env: str
-    variant: str  # algo (train), method (calibrate, evaluate; "none": uncalibrated)
+    variant: str  # algo (train), method (calibrate, evaluate; "none": uncalibrated, screen)
+
+
+def screens(kind: str, payload: Mapping[str, Any]) -> bool:
+    """Whether a job is a model-provided agent's screening: a train job given a ``model``."""
+    return kind == "train" and payload.get("model") is not None
 
 
 def units(kind: str, payload: Mapping[str, Any]) -> float:
-    """A job's size: env steps (train; none for a model-provided agent, which is only
-    screened), transitions (calibrate), episodes (evaluate)."""
+    """A job's size: env steps (train), nominal episodes (a model-provided agent's train job,
+    which only screens), transitions (calibrate), episodes (evaluate)."""
+    if screens(kind, payload):
+        return float(payload["nominal_episodes"])
     if kind == "train":
-        if payload.get("model") is not None:
-            return 0.0
         return float(payload["hparams"]["total_timesteps"])
     if kind == "calibrate":
         return float(payload["transitions"])
@@ -73,6 +97,8 @@ def units(kind: str, payload: Mapping[str, Any]) -> float:
 
 def group(kind: str, payload: Mapping[str, Any], methods: Mapping[str, str]) -> Group:
     """A job's group; ``methods``: calibrate job key -> its method (for evaluate jobs)."""
+    if screens(kind, payload):
+        return Group(SCREEN, payload["env"], "none")
     if kind == "train":
         return Group(kind, payload["env"], payload["algo"])
     if kind == "calibrate":
@@ -105,11 +131,15 @@ class Rates:
         return {h: statistics.median(rs) for h, rs in self.measured.items()}
 
     def rate(self, g: Group) -> tuple[float, str]:
-        """(CPU seconds per unit, where it came from) for group ``g``."""
+        """(CPU seconds per unit, where it came from) for group ``g``; a screening not measured
+        yet costs what the store's uncalibrated evaluation episodes of its env cost."""
         if g in self.medians:
             return self.medians[g], "store"
+        alike = Group("evaluate", g.env, "none")
+        if g.kind == SCREEN and alike in self.medians:
+            return self.medians[alike], "store (uncalibrated evaluations)"
         others = {h: rs for h, rs in self.measured.items() if (h.kind, h.env) == (g.kind, g.env)}
-        bench = BENCHMARK_RATES.get((g.kind, g.env), {})
+        bench = benchmark_rates(g.kind, g.env)
         # another variant of this kind and env was measured: its rate times the benchmarks'
         # ratio of the two, so a cheap method is not priced as the env's most expensive one
         scaled = [self.medians[h] * bench[g.variant] / bench[h.variant]

@@ -13,6 +13,9 @@ from __future__ import annotations
 
 import json
 import logging
+import os
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -66,11 +69,39 @@ def example_observations(env: Any, n: int = 4) -> np.ndarray:
     return example
 
 
+QUIET_LOGGER = "mlflow.pyfunc"
+"""The MLflow logger of ``mlflow.pyfunc.save_model``'s INFO line "Validating input example
+against model signature"."""
+PROGRESS_BAR = "MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR"
+"""The variable that turns off MLflow's progress bars ("Downloading artifacts", on stderr)."""
+
+
+@contextmanager
+def quiet_save() -> Iterator[None]:
+    """For the block, MLflow's news about a save stays off the terminal: :data:`QUIET_LOGGER`
+    at WARNING (its INFO line on validating the input example) and no progress bars of copying
+    the artefacts into the folder (:data:`PROGRESS_BAR`); the logger's level and the variable
+    are as they were afterwards, warnings and errors still show."""
+    logger = logging.getLogger(QUIET_LOGGER)
+    level, bar = logger.level, os.environ.get(PROGRESS_BAR)
+    logger.setLevel(max(level, logging.WARNING))
+    os.environ[PROGRESS_BAR] = "false"
+    try:
+        yield
+    finally:
+        logger.setLevel(level)
+        if bar is None:
+            os.environ.pop(PROGRESS_BAR, None)
+        else:
+            os.environ[PROGRESS_BAR] = bar
+
+
 def save_calibrated_policy(
     target: Path, agent_zip: Path, calibrator_dir: Path, info: dict[str, Any], example: np.ndarray
 ) -> None:
     """Save the policy as a pyfunc model folder ``target`` (``mlflow.pyfunc.load_model``
-    loads it), with its signature inferred from ``example`` and the policy's actions on it."""
+    loads it), with its signature inferred from ``example`` and the policy's actions on it;
+    MLflow says nothing of it on the terminal but warnings (:func:`quiet_save`)."""
     import tempfile
 
     from mlflow.models import infer_signature
@@ -83,11 +114,7 @@ def save_calibrated_policy(
         loaded = CalibratedPolicy()  # to compute the signature; the saved one stays empty
         loaded.load_context(type("Context", (), {"artifacts": artifacts})())
         signature = infer_signature(example, loaded.predict(None, example))
-        # MLflow logs "Validating input example against model signature" at INFO: not news
-        quiet = logging.getLogger("mlflow.pyfunc")
-        level = quiet.level
-        quiet.setLevel(max(level, logging.WARNING))
-        try:
+        with quiet_save():
             mlflow.pyfunc.save_model(
                 path=str(target),
                 python_model=str(MODEL_CODE),  # models from code: no pickled object
@@ -96,8 +123,6 @@ def save_calibrated_policy(
                 input_example=example,
                 pip_requirements=REQUIREMENTS,
             )
-        finally:
-            quiet.setLevel(level)
 
 
 def log_calibrated_policy(
