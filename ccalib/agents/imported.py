@@ -1,4 +1,5 @@
-"""Agents ccalib did not train: a user's own stable-baselines3 DQN zip, checked against the env.
+"""Agents ccalib did not train: a user's own stable-baselines3 DQN or sb3-contrib QR-DQN zip,
+checked against the env.
 
 Conformal calibration is post hoc (thesis §6.3): any trained Q-network can be calibrated
 without retraining. :func:`model_info` reads what a zip claims (algorithm, discount, spaces)
@@ -6,9 +7,12 @@ without building the network; :func:`check_model_spaces` refuses a model whose s
 the environment's; :func:`load_imported` loads it with the same batched Q adapter as ccalib's
 own agents (:func:`ccalib.agents.training.q_function`).
 
-Supported: SB3 ``DQN`` zips with SB3's ``MlpPolicy`` (ccalib's Double DQN and CQL-DQN
-included). SB3-contrib's QR-DQN is not supported: its quantile head would fit the Q interface
-(Q(s, a) = the mean of the quantiles), but sb3-contrib is not a dependency of ccalib.
+Supported: SB3 ``DQN`` zips (ccalib's Double DQN and CQL-DQN included) and sb3-contrib
+``QRDQN`` zips, each with its ``MlpPolicy`` or ``CnnPolicy``, on a ``Box`` observation space of
+any shape and a ``Discrete`` action space. A QR-DQN's Q-value is the mean of its quantiles
+(Q(s, a) = (1/N) sum_i theta_i(s, a), Dabney et al. 2018); reading a QR-DQN zip needs the
+sb3-contrib package, imported only then. Other algorithms (PPO, A2C, SAC, ...) are refused,
+naming the zip's algorithm and policy.
 
 A model file is data here, never code: SB3's zip holds cloudpickled objects, and SB3's own
 ``load`` would run whatever they carry. ccalib never unpickles them. It rebuilds the spaces,
@@ -25,7 +29,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import gymnasium as gym
-from stable_baselines3 import DQN
+from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 
 from ccalib.agents.sb3zip import build_model
 from ccalib.agents.training import QFn, _isolated_global_state, _read_model_data, q_function
@@ -33,8 +37,9 @@ from ccalib.agents.training import QFn, _isolated_global_state, _read_model_data
 
 @dataclass(frozen=True)
 class ModelInfo:
-    """What an SB3 zip says about itself: ``algo`` (``dqn``, or ccalib's ``ddqn`` / ``cql``),
-    the discount ``gamma``, its spaces, and ``sha256`` of its bytes (the agent's identity)."""
+    """What an SB3 zip says about itself: ``algo`` (``dqn``, ccalib's ``ddqn`` / ``cql``, or
+    ``qrdqn``), the discount ``gamma``, its spaces, and ``sha256`` of its bytes (the agent's
+    identity)."""
 
     algo: str
     gamma: float
@@ -49,9 +54,10 @@ def sha256(blob: bytes) -> str:
 
 
 def model_info(blob: bytes, name: str = "model") -> ModelInfo:
-    """The :class:`ModelInfo` of an SB3 DQN zip, read without unpickling anything; ValueError
-    naming ``name`` and why otherwise (not a zip, no model data, not a DQN with an MLP policy,
-    a needed field stored only as a pickle)."""
+    """The :class:`ModelInfo` of an SB3 DQN or sb3-contrib QR-DQN zip, read without
+    unpickling anything; ValueError naming ``name`` and why otherwise (not a zip, no model
+    data, another algorithm or policy, a needed field stored only as a pickle, a QR-DQN zip
+    without sb3-contrib installed)."""
     data = _read_model_data(bytes(blob), name)
     return ModelInfo(
         algo=data.algo,
@@ -65,34 +71,54 @@ def model_info(blob: bytes, name: str = "model") -> ModelInfo:
 def check_model_spaces(
     info: ModelInfo, observation_space: gym.Space, action_space: gym.Space, env: str
 ) -> None:
-    """ValueError, naming both spaces, unless the model's spaces are the env's."""
+    """ValueError, naming both spaces, unless the model's spaces are the env's.
+
+    SB3 trains an image policy on channel-first images, wrapping a channel-last env in
+    ``VecTransposeImage``: its zip's observation space is (C, H, W) where the env's is
+    (H, W, C). Such a model is refused too (ccalib gives a model the env's observations as the
+    env makes them), the message saying so.
+    """
     for what, stored, expected in (
         ("observation", info.observation_space, observation_space),
         ("action", info.action_space, action_space),
     ):
         if stored != expected:
             raise ValueError(
-                f"the model's {what} space {stored} does not match {env}'s {what} space {expected}"
+                f"the model's {what} space {stored} does not match {env}'s {what} space "
+                f"{expected}{_transposed_hint(stored, expected)}"
             )
+
+
+def _transposed_hint(stored: gym.Space, expected: gym.Space) -> str:
+    """A sentence when ``stored`` is the (H, W, C) image space ``expected`` as (C, H, W)."""
+    shape, env_shape = tuple(stored.shape or ()), tuple(expected.shape or ())
+    if len(shape) != 3 or shape != (env_shape[-1:] + env_shape[:-1]) or shape == env_shape:
+        return ""
+    return (
+        " (the model saw the env's channel-last images transposed to channel-first, as SB3's "
+        "VecTransposeImage does; ccalib gives it the env's observations untransposed)"
+    )
 
 
 @dataclass
 class ImportedAgent:
-    """A loaded SB3 DQN with its discount; :meth:`q_fn` as for ccalib's own agents."""
+    """A loaded SB3 DQN or sb3-contrib QR-DQN with its discount; :meth:`q_fn` as for ccalib's
+    own agents."""
 
-    model: DQN
+    model: OffPolicyAlgorithm
     algo: str
     gamma: float
     hparams: Mapping[str, Any]
 
     def q_fn(self) -> QFn:
-        """(B, obs_dim) float32 -> (B, n_actions) float32 Q-values of the online network."""
+        """(B, *obs_shape) or flattened (B, prod(obs_shape)) float32 -> (B, n_actions) float32
+        Q-values of the online network (a QR-DQN's: the mean of its quantiles)."""
         return q_function(self.model)
 
 
 def load_imported(blob: bytes, name: str = "model") -> ImportedAgent:
-    """Load an SB3 DQN zip on the CPU without unpickling anything (:mod:`ccalib.agents.sb3zip`)
-    and without touching the caller's global RNG state."""
+    """Load an SB3 DQN or sb3-contrib QR-DQN zip on the CPU without unpickling anything
+    (:mod:`ccalib.agents.sb3zip`) and without touching the caller's global RNG state."""
     data = _read_model_data(bytes(blob), name)
     with _isolated_global_state():
         model = build_model(bytes(blob), name, data)

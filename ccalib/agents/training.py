@@ -10,11 +10,12 @@ from __future__ import annotations
 
 import contextlib
 import io
+import math
 import random
 import time
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, cast
 
 import gymnasium as gym
 import numpy as np
@@ -22,6 +23,7 @@ import torch as th
 from stable_baselines3 import DQN
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.logger import KVWriter, Logger
+from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 
 from ccalib.agents.algorithms import ALGO_CLASSES
 from ccalib.agents.presets import _check_algo, _check_env, validate_hparams
@@ -90,61 +92,96 @@ def _default_env_factory(env_id: str, physics: str) -> gym.Env:
 Q_CHUNK_ROWS = 65_536  # rows per forward pass in q_function
 
 
-def q_function(model: DQN) -> QFn:
-    """Batched Q adapter on the ONLINE network: (B, obs_dim) float32 -> (B, n_actions) float32.
+def _online_network(model: OffPolicyAlgorithm) -> tuple[th.nn.Module, th.nn.Sequential, bool]:
+    """(online network, its head after the features extractor, whether it outputs quantiles)
+    of a DQN (``q_net``, ``q_net.q_net``) or an sb3-contrib QR-DQN (``quantile_net``,
+    ``quantile_net.quantile_net``: (B, n_quantiles, n_actions) outputs)."""
+    quantile_net = getattr(model, "quantile_net", None)
+    if quantile_net is not None:
+        return quantile_net, quantile_net.quantile_net, True
+    q_net = model.q_net  # type: ignore[attr-defined]  # a DQN
+    return q_net, getattr(q_net, "q_net", th.nn.Sequential()), False
 
-    The thesis scores with the online Q (docs/semantics.md#q-used-in-scores). Runs under ``torch.inference_mode``,
-    at most ``Q_CHUNK_ROWS`` rows per forward pass.
+
+def q_function(model: OffPolicyAlgorithm) -> QFn:
+    """Batched Q adapter on the ONLINE network: (B, *obs_shape) or flattened (B, prod(obs_shape))
+    float32 -> (B, n_actions) float32, ``obs_shape`` the model's observation space's shape.
+
+    The thesis scores with the online Q (docs/semantics.md#q-used-in-scores). For QR-DQN the
+    Q-value is the mean of the quantiles, Q(s, a) = (1/N) sum_i theta_i(s, a) (Dabney et al.
+    2018), as sb3-contrib's ``predict`` takes it. Runs under ``torch.inference_mode``, at most
+    ``Q_CHUNK_ROWS`` rows per forward pass.
     """
     obs_shape = tuple(model.observation_space.shape or ())
-    q_net = model.q_net
+    net, _, quantiles = _online_network(model)
     device = model.device
+    allowed = f"(B, {', '.join(map(str, obs_shape))})"
+    if len(obs_shape) != 1:
+        allowed += f" or (B, {math.prod(obs_shape)})"
+
+    def forward(rows: np.ndarray) -> np.ndarray:
+        out = net(th.as_tensor(rows, device=device))
+        return (out.mean(dim=1) if quantiles else out).cpu().numpy()
 
     def q_fn(obs: np.ndarray) -> np.ndarray:
         batch = np.asarray(obs, dtype=np.float32)
+        if batch.ndim == 2 and batch.shape[1] == math.prod(obs_shape):
+            batch = batch.reshape(len(batch), *obs_shape)  # the flattened observations
         if batch.ndim != 1 + len(obs_shape) or batch.shape[1:] != obs_shape:
-            raise ValueError(
-                f"obs has shape {batch.shape}; allowed: (B, {', '.join(map(str, obs_shape))})"
-            )
+            raise ValueError(f"obs has shape {batch.shape}; allowed: {allowed}")
         with th.inference_mode():
             if len(batch) <= Q_CHUNK_ROWS:
-                return q_net(th.as_tensor(batch, device=device)).cpu().numpy()
+                return forward(batch)
             # bounded memory for million-transition calibrations: the hidden activations of
             # one forward pass grow with the batch
             return np.concatenate(
-                [
-                    q_net(th.as_tensor(batch[i : i + Q_CHUNK_ROWS], device=device)).cpu().numpy()
-                    for i in range(0, len(batch), Q_CHUNK_ROWS)
-                ]
+                [forward(batch[i : i + Q_CHUNK_ROWS]) for i in range(0, len(batch), Q_CHUNK_ROWS)]
             )
 
     return q_fn
 
 
-def hidden_layers(model: DQN) -> list[tuple[np.ndarray, np.ndarray]]:
+def hidden_layers(model: OffPolicyAlgorithm) -> list[tuple[np.ndarray, np.ndarray]]:
     """(weight (out, in), bias (out,)) float32 arrays of every hidden Linear layer of the
-    online Q-network, for CC-NN's ``features="embedding"`` (thesis §6.2,
-    :mod:`ccalib.calibration.embedding`). ValueError unless the network is SB3's MLP: a
-    flattening feature extractor, then Linear + ReLU pairs and a final Linear."""
+    online Q-network (a DQN's ``q_net``, a QR-DQN's ``quantile_net``), for CC-NN's
+    ``features="embedding"`` (thesis §6.2, :mod:`ccalib.calibration.embedding`): the first
+    takes the flattened observation (B, prod(obs_shape)). An image the policy divides by 255
+    (``normalize_images``) has that division in the first weight.
+
+    ValueError unless the network is SB3's MLP: a flattening feature extractor, then Linear +
+    ReLU pairs and a final Linear. A CnnPolicy's NatureCNN is refused: its convolutions are no
+    (weight, bias) pairs of Linear layers on the flattened state.
+    """
+    from stable_baselines3.common.preprocessing import is_image_space
     from stable_baselines3.common.torch_layers import FlattenExtractor
 
-    q_net = model.q_net
-    mods = list(getattr(q_net, "q_net", []))
+    net, head, _ = _online_network(model)
+    extractor = getattr(net, "features_extractor", None)
+    if not isinstance(extractor, FlattenExtractor):
+        raise ValueError(
+            "features='embedding' needs an MLP Q-network (a flattening features extractor, "
+            f"Linear + ReLU layers); this one's features extractor is "
+            f"{type(extractor).__name__} (a CnnPolicy's convolutions are not Linear layers on "
+            "the flattened state); use features='state'"
+        )
+    mods: list[Any] = list(head)
     pairs = mods[:-1]
-    ok = isinstance(getattr(q_net, "features_extractor", None), FlattenExtractor)
-    ok = ok and bool(mods) and isinstance(mods[-1], th.nn.Linear) and len(pairs) % 2 == 0
+    ok = bool(mods) and isinstance(mods[-1], th.nn.Linear) and len(pairs) % 2 == 0
     ok = ok and all(
         isinstance(lin, th.nn.Linear) and isinstance(act, th.nn.ReLU)
         for lin, act in zip(pairs[::2], pairs[1::2], strict=True)
     )
     if not ok:
         raise ValueError(
-            f"features='embedding' needs an MLP Q-network (Linear + ReLU layers), got {q_net}"
+            f"features='embedding' needs an MLP Q-network (Linear + ReLU layers), got {net}"
         )
-    return [
+    layers = [
         (lin.weight.detach().cpu().numpy().copy(), lin.bias.detach().cpu().numpy().copy())
         for lin in pairs[::2]
     ]
+    if layers and model.policy.normalize_images and is_image_space(model.observation_space):
+        layers[0] = (layers[0][0] / np.float32(255.0), layers[0][1])
+    return layers
 
 
 @dataclass
@@ -206,7 +243,7 @@ class TrainedAgent:
             raise ValueError(f"model blob is a {data.algo!r} model; expected algo={algo!r}")
         _check_spaces(data, env_id)
         with _isolated_global_state():
-            model = build_from_zip(bytes(blob), env_id, data)
+            model = cast(DQN, build_from_zip(bytes(blob), env_id, data))  # a ccalib algo: a DQN
         return cls(
             model=model,
             env_id=env_id,
