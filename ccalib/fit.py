@@ -53,7 +53,8 @@ class Agent(Protocol):
     """What :func:`fit_calibrator` needs of an agent (``TrainedAgent``, ``ImportedAgent``)."""
 
     model: Any
-    """The SB3 DQN; read only under CC-NN's ``features="embedding"`` (its hidden layers)."""
+    """The SB3 DQN; read only under CC-NN's ``features="embedding"`` (its hidden layers), for
+    an agent without an ``embedding()`` method giving them (``ImportedAgent`` has one)."""
 
     def q_fn(self) -> QFunction:
         """The batched Q-function: (B, obs_dim) -> (B, n_actions)."""
@@ -145,7 +146,8 @@ def fit_calibrator(
     if isinstance(calibrator, CCNN) and calibrator.features == "embedding":
         from ccalib.agents import hidden_layers
 
-        calibrator.use_embedding(hidden_layers(agent.model))
+        embedding = getattr(agent, "embedding", None)  # an imported agent's own network
+        calibrator.use_embedding(embedding() if callable(embedding) else hidden_layers(agent.model))
     start = time.perf_counter()
     calibrator.fit(transitions, q_fn, gamma)
     if getattr(calibrator, "fallback", None) == "auto":  # held-out nominal episodes only

@@ -52,12 +52,14 @@ def _env(payload: TrainPayload | CalibratePayload | EvaluatePayload, shift: bool
 
 
 def _agent(model: dict[str, Any], env: Any = None) -> Any:
-    """The agent of ``model``: ccalib's loader for a built-in env, any SB3 DQN zip for a
-    :class:`ccalib.envs.GymEnv` (``env``)."""
+    """The agent of ``model``: ccalib's loader for one of ccalib's algorithms on a built-in
+    env; the imported-agent loader (any SB3 DQN or QR-DQN zip, a torch Q-network) for another
+    algorithm or a :class:`ccalib.envs.GymEnv` (``env``)."""
     from ccalib.agents import TrainedAgent
+    from ccalib.agents.algorithms import ALGO_CLASSES
     from ccalib.agents.imported import load_imported
 
-    if env is not None and not isinstance(env, str):
+    if (env is not None and not isinstance(env, str)) or model["algo"] not in ALGO_CLASSES:
         return load_imported(model["bytes"])
     return TrainedAgent.from_bytes(
         model["bytes"], model["env"], model["algo"], seed=model["seed"], hparams=model["hparams"]

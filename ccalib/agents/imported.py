@@ -7,6 +7,9 @@ without building the network; :func:`check_model_spaces` refuses a model whose s
 the environment's; :func:`load_imported` loads it with the same batched Q adapter as ccalib's
 own agents (:func:`ccalib.agents.training.q_function`).
 
+A plain torch Q-network (a factory and its weights, packed by :mod:`ccalib.agents.torchnet`)
+is an agent too, of algo ``"torch"``.
+
 Supported: SB3 ``DQN`` zips (ccalib's Double DQN and CQL-DQN included) and sb3-contrib
 ``QRDQN`` zips, each with its ``MlpPolicy`` or ``CnnPolicy``, on a ``Box`` observation space of
 any shape and a ``Discrete`` action space. A QR-DQN's Q-value is the mean of its quantiles
@@ -29,10 +32,21 @@ from dataclasses import dataclass
 from typing import Any
 
 import gymnasium as gym
+import torch as th
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 
+from ccalib.agents import torchnet
 from ccalib.agents.sb3zip import build_model
-from ccalib.agents.training import QFn, _isolated_global_state, _read_model_data, q_function
+from ccalib.agents.training import (
+    QFn,
+    _isolated_global_state,
+    _read_model_data,
+    hidden_layers,
+    q_function,
+)
+
+TORCH = "torch"
+"""The ``algo`` of a plain torch Q-network (:mod:`ccalib.agents.torchnet`)."""
 
 
 @dataclass(frozen=True)
@@ -58,6 +72,10 @@ def model_info(blob: bytes, name: str = "model") -> ModelInfo:
     unpickling anything; ValueError naming ``name`` and why otherwise (not a zip, no model
     data, another algorithm or policy, a needed field stored only as a pickle, a QR-DQN zip
     without sb3-contrib installed)."""
+    if torchnet.is_qnet(bytes(blob)):
+        qnet = torchnet.read_info(bytes(blob), name)
+        return ModelInfo(TORCH, qnet.gamma, qnet.observation_space, qnet.action_space,
+                         sha256(bytes(blob)))  # fmt: skip
     data = _read_model_data(bytes(blob), name)
     return ModelInfo(
         algo=data.algo,
@@ -102,10 +120,11 @@ def _transposed_hint(stored: gym.Space, expected: gym.Space) -> str:
 
 @dataclass
 class ImportedAgent:
-    """A loaded SB3 DQN or sb3-contrib QR-DQN with its discount; :meth:`q_fn` as for ccalib's
-    own agents."""
+    """A loaded agent with its discount: an SB3 DQN or sb3-contrib QR-DQN (``model`` the SB3
+    algorithm), or a plain torch Q-network (``model`` its ``nn.Module``,
+    :mod:`ccalib.agents.torchnet`); :meth:`q_fn` as for ccalib's own agents."""
 
-    model: OffPolicyAlgorithm
+    model: OffPolicyAlgorithm | th.nn.Module
     algo: str
     gamma: float
     hparams: Mapping[str, Any]
@@ -113,12 +132,35 @@ class ImportedAgent:
     def q_fn(self) -> QFn:
         """(B, *obs_shape) or flattened (B, prod(obs_shape)) float32 -> (B, n_actions) float32
         Q-values of the online network (a QR-DQN's: the mean of its quantiles)."""
+        if isinstance(self.model, th.nn.Module):
+            return torchnet.q_function(self.model, self.observation_shape)
         return q_function(self.model)
+
+    @property
+    def observation_shape(self) -> tuple[int, ...]:
+        """The network's observation shape."""
+        if isinstance(self.model, th.nn.Module):
+            return tuple(self.hparams["observation_shape"])
+        return tuple(self.model.observation_space.shape or ())
+
+    def embedding(self) -> list[tuple[Any, Any]]:
+        """The hidden Linear layers (weight (out, in), bias (out,)) of the Q-network, for
+        CC-NN's ``features="embedding"``; ValueError unless it is an MLP."""
+        if isinstance(self.model, th.nn.Module):
+            return torchnet.mlp_layers(self.model, self.observation_shape)
+        return hidden_layers(self.model)
 
 
 def load_imported(blob: bytes, name: str = "model") -> ImportedAgent:
-    """Load an SB3 DQN or sb3-contrib QR-DQN zip on the CPU without unpickling anything
-    (:mod:`ccalib.agents.sb3zip`) and without touching the caller's global RNG state."""
+    """Load an SB3 DQN or sb3-contrib QR-DQN zip (:mod:`ccalib.agents.sb3zip`) or a packed
+    torch Q-network (:mod:`ccalib.agents.torchnet`) on the CPU without unpickling anything and
+    without touching the caller's global RNG state."""
+    if torchnet.is_qnet(bytes(blob)):
+        with _isolated_global_state():
+            module, info = torchnet.build(bytes(blob), name)
+        shape = list(info.observation_space.shape)
+        return ImportedAgent(model=module, algo=TORCH, gamma=info.gamma,
+                             hparams={"gamma": info.gamma, "observation_shape": shape})  # fmt: skip
     data = _read_model_data(bytes(blob), name)
     with _isolated_global_state():
         model = build_model(bytes(blob), name, data)

@@ -32,6 +32,15 @@ def float_obs(obs: np.ndarray, obs_dim: int) -> np.ndarray:
     return check_obs(obs, obs_dim)
 
 
+def n_grid_codes(discretiser: str, bins: int, dims: int, n_tilings: int = 1) -> int:
+    """The state codes of a ``"grid"`` (bins**dims) or ``"tile"`` ((bins + 1)**dims per
+    tiling) discretiser over ``dims`` dimensions; CC-DISC's cells are these times the actions,
+    keyed in int64 (a grid over many dimensions cannot be built)."""
+    if discretiser == "grid":
+        return bins**dims
+    return (bins + 1) ** dims * n_tilings
+
+
 def _radix(base: int, dims: int) -> np.ndarray:
     """(dims,) int64 place values base**d; ValueError if base**dims overflows int64."""
     if base**dims > _INT64_MAX:

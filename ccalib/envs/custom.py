@@ -9,7 +9,13 @@ A shift is applied one of two ways (``GymEnv.shift``):
 
 - ``"attribute"``: ``setattr(env.unwrapped, param, value)`` before each episode's reset;
 - ``"kwarg"``: ``gymnasium.make(id, **kwargs, param=value)`` (the env is rebuilt when the
-  value changes).
+  value changes). A dotted name reaches into a mapping keyword: ``config.vehicles_density``
+  makes the env with ``config={**kwargs["config"], "vehicles_density": value}`` (highway-env's
+  envs take their settings as one ``config`` dict).
+
+Observations are ``Box`` spaces of any shape: the simulators hand calibrators and policies
+the flattened (B, prod(shape)) batch (a 1-D ``Box`` is unchanged), and an agent's Q-function
+reshapes it back to its network's input.
 
 Nominal means no shift: ``gymnasium.make(id, **kwargs)``.
 """
@@ -41,9 +47,29 @@ class GymEnv:
     shift: ShiftKind = "attribute"
 
     def make(self, **shift_kwargs: Any) -> gym.Env:
-        """``gymnasium.make(id, **kwargs, **shift_kwargs)`` after importing ``module``."""
+        """``gymnasium.make(id, **kwargs, **shift_kwargs)`` after importing ``module``; a
+        dotted shift keyword sets one key of a mapping keyword (:func:`with_keyword`)."""
         import_env_module(self.module)
-        return gym.make(self.id, **{**dict(self.kwargs), **shift_kwargs})
+        kwargs: dict[str, Any] = dict(self.kwargs)
+        for name, value in shift_kwargs.items():
+            kwargs = with_keyword(kwargs, name, value)
+        return gym.make(self.id, **kwargs)
+
+
+def with_keyword(kwargs: Mapping[str, Any], name: str, value: Any) -> dict[str, Any]:
+    """A copy of ``kwargs`` with keyword ``name`` set to ``value``; ``"a.b"`` sets key ``b`` of
+    the mapping ``kwargs["a"]`` (a new one when absent), copying every mapping on the way.
+    ValueError when a part on the way is not a mapping."""
+    head, _, rest = name.partition(".")
+    out = dict(kwargs)
+    if not rest:
+        out[head] = value
+        return out
+    inner = out.get(head, {})
+    if not isinstance(inner, Mapping):
+        raise ValueError(f"cannot set {name!r}: env keyword {head!r} is {inner!r}, not a mapping")
+    out[head] = with_keyword(inner, rest, value)
+    return out
 
 
 EnvRef = str | GymEnv
@@ -83,7 +109,8 @@ def import_env_module(module: str | None) -> None:
 
 def check_gym_env(env: GymEnv) -> tuple[gym.Space, gym.Space]:
     """The (observation_space, action_space) of ``env``; ValueError unless it is registered,
-    can be made with its keywords, acts in a ``Discrete`` space and observes a 1-D ``Box``."""
+    can be made with its keywords, acts in a ``Discrete`` space and observes a ``Box`` (any
+    shape: the simulators flatten it)."""
     import_env_module(env.module)
     if env.id not in gym.registry:
         hint = "" if env.module else "; or give env_module: the module that registers it"
@@ -99,8 +126,10 @@ def check_gym_env(env: GymEnv) -> tuple[gym.Space, gym.Space]:
     made.close()
     if not isinstance(act_space, gym.spaces.Discrete):
         raise ValueError(f"env {env.id!r} has action space {act_space}; allowed: Discrete")
-    if not isinstance(obs_space, gym.spaces.Box) or len(obs_space.shape) != 1:
-        raise ValueError(f"env {env.id!r} has observation space {obs_space}; allowed: 1-D Box")
+    if not isinstance(obs_space, gym.spaces.Box) or not obs_space.shape:
+        raise ValueError(
+            f"env {env.id!r} has observation space {obs_space}; allowed: a Box (any shape)"
+        )
     return obs_space, act_space
 
 
@@ -120,15 +149,52 @@ def check_gym_shift(env: GymEnv, param: str, values: Iterable[float] | np.ndarra
             what = "has no attribute" if current is None else "has a non-numeric attribute"
             raise ValueError(f"env {env.id!r} {what} {param!r} on its unwrapped env")
         return
+    if "." in param:
+        nominal = env.make()
+        try:
+            _check_taken(nominal, env.id, param, None)
+        finally:
+            nominal.close()
     for value in grid:
         try:
-            env.make(**{param: float(value)}).close()
+            made = env.make(**{param: float(value)})
         except TypeError as exc:
             raise ValueError(
                 f"env {env.id!r} has no constructor keyword {param!r} ({exc})"
             ) from None
         except Exception as exc:  # noqa: BLE001 — the constructor refused the value
             raise ValueError(f"env {env.id!r} refused {param}={value:g}: {exc}") from None
+        try:
+            _check_taken(made, env.id, param, float(value))
+        finally:
+            made.close()
+
+
+def _held(made: gym.Env, param: str) -> Any:
+    """The value at dotted ``param`` = ``a.b...`` in the made env's unwrapped ``a`` mapping,
+    None where there is none."""
+    head, _, rest = param.partition(".")
+    held: Any = getattr(made.unwrapped, head, None)
+    for part in rest.split("."):
+        held = held.get(part) if isinstance(held, Mapping) else None
+    return held
+
+
+def _check_taken(made: gym.Env, env_id: str, param: str, value: float | None) -> None:
+    """For a dotted keyword ``a.b``: ValueError unless the made env's unwrapped ``a`` mapping
+    holds a number at ``b`` (``value`` itself when given). An env that merges a settings dict
+    keeps a misspelt key without using it, so the nominal env must already have the key."""
+    if "." not in param:
+        return
+    held = _held(made, param)
+    number = isinstance(held, int | float | np.number) and not isinstance(held, bool)
+    if not number or (value is not None and not math.isclose(float(held), value)):
+        head, _, rest = param.partition(".")
+        what = "did not take" if value is not None else "has no numeric setting"
+        shown = param if value is None else f"{param}={value:g}"
+        raise ValueError(
+            f"env {env_id!r} {what} {shown}: its unwrapped env's {head!r} has {rest!r} = {held!r}"
+        )
 
 
 def set_attribute(env: gym.Env, param: str, value: float) -> None:

@@ -155,7 +155,8 @@ class ShiftSpec(Strict):
     param: str | None = None
     """The shifted parameter (default: the thesis one); another env: an attribute of it."""
     kwarg: str | None = None
-    """Instead of param: a constructor keyword of the env, made anew per value."""
+    """Instead of param: a constructor keyword of the env, made anew per value; ``a.b`` sets
+    key ``b`` of the mapping keyword ``a`` (highway-env: ``config.vehicles_density``)."""
     values: Literal["thesis"] | list[float] | GridRange = "thesis"
     """thesis (the thesis grid), a list of values, or {start, stop, num}."""
 

@@ -11,6 +11,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 from pydantic import Field, model_validator
 
 from ccalib.envs import ENV_IDS, EnvRef, check_gym_env, check_gym_shift, env_ref
@@ -19,21 +20,66 @@ from service.spec.methods import Strict
 _Errors = list[tuple[str, str]]
 
 
+class TorchSource(Strict):
+    """A plain torch Q-network (:mod:`ccalib.agents.torchnet`)."""
+
+    factory: str
+    """``package.module:name``: a callable returning the untrained ``nn.Module`` (called with
+    the env's observation and action spaces when it takes two arguments)."""
+    weights: str
+    """Its state_dict file (``torch.save(q.state_dict(), path)``), read with weights_only."""
+    gamma: float = Field(gt=0, le=1)
+    """The discount it was trained with."""
+
+
+SOURCES = ("path", "uri", "zoo", "hub", "torch")
+"""The keys of a model entry, one of which it gives."""
+
+
 class ModelSource(Strict):
-    """One model-provided agent: an SB3 DQN zip file (``path``) or MLflow URI (``uri``)."""
+    """One model-provided agent, from exactly one of ``path``, ``uri``, ``zoo``, ``hub`` or
+    ``torch``."""
 
     path: str | None = None
-    """A model zip, relative to the current directory (or absolute)."""
+    """An SB3 DQN or sb3-contrib QR-DQN zip, relative to the current directory (or absolute)."""
     uri: str | None = None
     """An MLflow artefact URI (runs:/<id>/model, models:/<name>/<version>, ...) of one zip."""
+    zoo: str | None = None
+    """An rl-zoo3 run folder (``logs/dqn/ENV_N``): its zip, trained in this spec's env."""
+    hub: str | None = None
+    """A Hugging Face Hub repository pushed by rl-zoo3 (``sb3/dqn-CartPole-v1``), read through
+    huggingface_hub and its cache (``HF_HUB_OFFLINE=1``: the cache only)."""
+    filename: str | None = None
+    """With ``hub``: the zip's file name in the repository (default ``<repo name>.zip``)."""
+    revision: str | None = None
+    """With ``hub``: a branch, tag or commit (default: the main branch)."""
+    torch: TorchSource | None = None
+    """A plain torch Q-network: ``{factory: pkg.mod:make_q, weights: q.pt, gamma: 0.99}``."""
     seed: int | None = Field(default=None, ge=0)
     """The agent's number in tables and reports (default: its position in the list)."""
 
     @model_validator(mode="after")
     def _one_source(self) -> ModelSource:
-        if (self.path is None) == (self.uri is None):
-            raise ValueError("give exactly one of path (a model zip) or uri (an MLflow URI)")
+        given = [name for name in SOURCES if getattr(self, name) is not None]
+        if len(given) != 1:
+            raise ValueError(
+                f"give exactly one of {', '.join(SOURCES)} (got {', '.join(given) or 'none'})"
+            )
+        if self.hub is None and (self.filename is not None or self.revision is not None):
+            raise ValueError("filename and revision go with hub")
         return self
+
+    @property
+    def kind(self) -> str:
+        """Which source this entry gives (one of :data:`SOURCES`)."""
+        return next(name for name in SOURCES if getattr(self, name) is not None)
+
+    @property
+    def label(self) -> str:
+        """The entry's source as a user wrote it (a path, a URI, ``hub:OWNER/NAME``, ...)."""
+        if self.torch is not None:
+            return f"{self.torch.weights} ({self.torch.factory})"
+        return f"hub:{self.hub}" if self.hub is not None else str(getattr(self, self.kind))
 
 
 @dataclass(frozen=True)
@@ -78,6 +124,39 @@ def env_spaces(env: EnvRef) -> tuple[Any, Any]:
     return _env_spaces(env) if isinstance(env, str) else check_gym_env(env)
 
 
+def _check_trained_env(run: Any, env: EnvRef) -> None:
+    """ValueError unless an rl-zoo3 run trained in ``env`` (same id and keywords)."""
+    from ccalib.envs import env_name
+
+    kwargs = {} if isinstance(env, str) else dict(env.kwargs)
+    if run.env != env_name(env) or run.env_kwargs != kwargs:
+        raise ValueError(
+            f"{run.source} was trained in {run.env} with env_kwargs {run.env_kwargs}; this "
+            f"experiment's env is {env_name(env)} with env_kwargs {kwargs}: an agent is "
+            "evaluated in the env it was trained in"
+        )
+
+
+def model_bytes(entry: ModelSource, env: EnvRef) -> bytes:
+    """The agent bytes of one model entry (the zip, or a packed torch Q-network), checked
+    against ``env``; ValueError saying what is wrong."""
+    from ccalib.agents.sources import read_hub, read_zoo
+
+    if entry.torch is not None:
+        from ccalib.agents.torchnet import pack
+
+        weights = read_model_source(entry.torch.weights, None)
+        return pack(entry.torch.factory, weights, entry.torch.gamma, *env_spaces(env),
+                    name=entry.torch.weights)  # fmt: skip
+    if entry.zoo is not None or entry.hub is not None:
+        run = read_zoo(entry.zoo) if entry.zoo is not None else read_hub(
+            entry.hub, entry.filename, entry.revision  # type: ignore[arg-type]
+        )  # fmt: skip
+        _check_trained_env(run, env)
+        return run.blob
+    return read_model_source(entry.path, entry.uri)
+
+
 def load_models(models: list[Any], env: EnvRef) -> tuple[list[ImportedModel], _Errors]:
     """Read and check every ``agents.models`` entry against ``env``'s spaces."""
     from ccalib.agents.imported import check_model_spaces, model_info
@@ -86,18 +165,17 @@ def load_models(models: list[Any], env: EnvRef) -> tuple[list[ImportedModel], _E
     errors: _Errors = []
     spaces = None
     for i, m in enumerate(models):
-        source = m.path if m.path is not None else m.uri
-        field = f"agents.models.{i}.{'path' if m.path is not None else 'uri'}"
+        field = f"agents.models.{i}.{m.kind}"
         try:
-            blob = read_model_source(m.path, m.uri)
-            info = model_info(blob, source)
+            blob = model_bytes(m, env)
+            info = model_info(blob, m.label)
             spaces = spaces or env_spaces(env)
             check_model_spaces(info, *spaces, env if isinstance(env, str) else env.id)
         except ValueError as exc:
             errors.append((field, str(exc)))
             continue
         seed = i if m.seed is None else m.seed
-        out.append(ImportedModel(source, seed, blob, info.sha256, info.algo, info.gamma))
+        out.append(ImportedModel(m.label, seed, blob, info.sha256, info.algo, info.gamma))
     return out, errors
 
 
@@ -135,6 +213,33 @@ def custom_env_checks(
     return []
 
 
+def grid_checks(methods: Any, obs_space: Any) -> _Errors:
+    """CC-DISC methods whose grid over ``obs_space`` cannot be built: more cells than int64
+    keys hold (a matrix or image observation has too many dimensions for a grid)."""
+    from ccalib.calibration.discretise import n_grid_codes
+    from service.spec.methods import validate_method
+
+    dims = int(np.prod(obs_space.shape))
+    errors: _Errors = []
+    for i, config in enumerate(methods if isinstance(methods, list) else []):
+        method = validate_method(config)[0] if isinstance(config, dict) else None
+        if method is None or method.name != "cc-disc":
+            continue
+        params = method.calibrator_params()
+        kind, bins = params.get("discretiser", "grid"), int(params.get("bins", 6))
+        if kind == "tree":
+            continue
+        cells = n_grid_codes(kind, bins, dims, int(params.get("n_tilings", 4)))
+        if cells >= np.iinfo(np.int64).max:
+            errors.append((f"calibration.methods.{i}", (
+                f"cc-disc's {kind} of {bins} bins over the observation of shape "
+                f"{tuple(obs_space.shape)} ({dims} dimensions) has {bins}^{dims} cells, more "
+                "than int64 keys hold; use cc-nn (features: embedding for images and large "
+                "observations) or discretiser: tree"
+            )))  # fmt: skip
+    return errors
+
+
 def is_builtin(env: str, data: dict[str, Any], shift: Any) -> bool:
     """True for the thesis path: a built-in env, no keywords, module or keyword shift."""
     kwarg = shift is not None and shift.kwarg is not None
@@ -157,8 +262,8 @@ R_MIN_NEEDED = (
 def byo_checks(data: Any, shift: Any, values: list[float] | None) -> _Errors:
     """Every check of a bring-your-own spec (``data`` the raw mapping; ``shift`` its
     ShiftSpec, None when invalid; ``values`` its resolved grid, None when invalid): models
-    readable with the env's spaces, the env and its shift, threshold and r_min given, and no
-    training fields beside ``models``."""
+    readable with the env's spaces, the env and its shift, a CC-DISC grid that fits the
+    observation, threshold and r_min given, and no training fields beside ``models``."""
     env = data.get("env")
     agents = data.get("agents") if isinstance(data.get("agents"), dict) else {}
     evaluation = data.get("evaluation") if isinstance(data.get("evaluation"), dict) else {}
@@ -168,6 +273,9 @@ def byo_checks(data: Any, shift: Any, values: list[float] | None) -> _Errors:
     errors = custom_env_checks(data, env, shift, values)
     if any(path.startswith("env") for path, _ in errors):
         return errors  # the env itself is unusable: nothing else can be checked
+    calibration = data.get("calibration") if isinstance(data.get("calibration"), dict) else {}
+    ref = env_ref(env, data.get("env_kwargs"), data.get("env_module"))
+    errors += grid_checks(calibration.get("methods"), env_spaces(ref)[0])
     if agents.get("threshold") is None:
         errors.append(("agents.threshold", THRESHOLD_NEEDED))
     if evaluation.get("r_min") is None:
@@ -187,5 +295,4 @@ def byo_checks(data: Any, shift: Any, values: list[float] | None) -> _Errors:
         sources = [ModelSource.model_validate(m) for m in models]
     except ValueError:
         return errors  # reported by pydantic
-    ref = env_ref(env, data.get("env_kwargs"), data.get("env_module"))
     return errors + load_models(sources, ref)[1]

@@ -246,6 +246,7 @@ class Tracker:
 
     def _log_policy(self, run: str, cal: Calibrator, spec: ExperimentSpec) -> None:
         """The calibrated policy as a deployable pyfunc model (service.tracking.policy)."""
+        from ccalib.agents.algorithms import ALGO_CLASSES
         from service.tracking.policy import example_observations, log_calibrated_policy
 
         agent = agent_row(self.store, cal.agent_key)
@@ -253,8 +254,8 @@ class Tracker:
         env = spec.env_ref()
         example = example_observations(env)
         info = {"env": agent.env, "algo": agent.algo, "method": cal.method, "params": cal.params}
-        if not isinstance(env, str):
-            info["loader"] = "sb3-dqn"  # any SB3 DQN zip, not checked against a built-in env
+        if not isinstance(env, str) or agent.algo not in ALGO_CLASSES:
+            info["loader"] = "sb3-dqn"  # an imported agent, not checked against a built-in env
         log_calibrated_policy(
             self.client, run, self.art.path(agent.model_uri), self.art.path(cal.artefact_uri),
             info, example,

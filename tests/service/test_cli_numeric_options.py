@@ -27,6 +27,11 @@ EXPECTED = {
     ("plan", "--cpus"): (["x.yaml"], 1, None),
     ("calibrate", "--transitions"): (["m.zip", "--env", "CartPole-v1", "--out", "o"], 10, None),
     ("calibrate", "--seed"): (["m.zip", "--env", "CartPole-v1", "--out", "o"], 0, None),
+    ("calibrate", "--gamma"): (
+        ["q.pt", "--factory", "m:f", "--env", "CartPole-v1", "--out", "o"],
+        0.0,
+        1.0,
+    ),  # fmt: skip  # 0 itself: refused by the torch source
     ("query", "--timeout"): (["SELECT 1"], 0.001, None),
     ("query", "--max-rows"): (["SELECT 1"], 1, None),
 }
@@ -85,11 +90,15 @@ def _numbers(low: float, high: float, below: bool = False) -> st.SearchStrategy[
 def _outside(low: float, high: float | None) -> st.SearchStrategy[tuple[float, str]]:
     step = 0 if isinstance(low, float) else 1
     below = _numbers(low - 10**9, low - step, below=step == 0).map(
-        lambda v: (v, f"greater than or equal to {low}")
+        lambda v: (v, f"greater than or equal to {low:g}")
     )
     if high is None:
         return below
-    above = _numbers(high + step, high + 10**9).map(lambda v: (v, f"less than or equal to {high}"))
+    above = (
+        st.floats(high, high + 10**9, allow_nan=False, exclude_min=True)
+        if isinstance(high, float)
+        else _numbers(high + step, high + 10**9)
+    ).map(lambda v: (v, f"less than or equal to {high:g}"))
     return below | above
 
 
