@@ -164,6 +164,7 @@ def load_models(models: list[Any], env: EnvRef) -> tuple[list[ImportedModel], _E
     out: list[ImportedModel] = []
     errors: _Errors = []
     spaces = None
+    seen: dict[str, int] = {}  # sha256 -> the first entry giving it
     for i, m in enumerate(models):
         field = f"agents.models.{i}.{m.kind}"
         try:
@@ -173,6 +174,11 @@ def load_models(models: list[Any], env: EnvRef) -> tuple[list[ImportedModel], _E
             check_model_spaces(info, *spaces, env if isinstance(env, str) else env.id)
         except ValueError as exc:
             errors.append((field, str(exc)))
+            continue
+        twin = seen.setdefault(info.sha256, i)
+        if twin != i:  # one agent counted twice would weigh twice in every statistic
+            errors.append((field, f"{m.label} is the same model as agents.models.{twin} "
+                           f"(sha256 {info.sha256[:12]}…); allowed: each agent once"))  # fmt: skip
             continue
         seed = i if m.seed is None else m.seed
         out.append(ImportedModel(m.label, seed, blob, info.sha256, info.algo, info.gamma))

@@ -50,11 +50,12 @@ class CalibratedPolicy(mlflow.pyfunc.PythonModel):
     def predict(
         self, context: Any, model_input: np.ndarray, params: dict[str, Any] | None = None
     ) -> np.ndarray:
-        """(B, obs_dim) observations (or one obs_dim vector) -> (B,) int64 actions."""
+        """(B, *obs_shape) observations (or one obs_dim vector) -> (B,) int64 actions."""
         obs = np.asarray(model_input, dtype=np.float32)
         if obs.ndim == 1:
             obs = obs[None, :]
-        lower_bound = self.q_fn(obs) - self.calibrator.offsets(obs)
+        # the network takes its own observation shape, a calibrator the flattened batch
+        lower_bound = self.q_fn(obs) - self.calibrator.offsets(obs.reshape(len(obs), -1))
         return np.argmax(lower_bound, axis=1).astype(np.int64)
 
 
