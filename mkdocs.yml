@@ -69,7 +69,7 @@ nav:
   - Home: README.md
   - Using ccalib:
       - Usage: usage.md
-      - Bring your own agent: own-agent.md
+      - Calibrate your own agent: own-agent.md
       - The library: library.md
   - Results:
       - Reproducing the thesis: results/thesis.md

@@ -61,8 +61,12 @@ def spec(models: list[Path], episodes: int) -> dict:
             "transitions": 3_000,
             "methods": [
                 {"name": "cc-nn", "k": 50},
-                {"name": "cc-nn", "k": 50, "label": "cc-nn-embedding",
-                 "options": {"features": "embedding"}},
+                {
+                    "name": "cc-nn",
+                    "k": 50,
+                    "label": "cc-nn-embedding",
+                    "options": {"features": "embedding"},
+                },
             ],
         },
         "evaluation": {

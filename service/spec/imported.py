@@ -188,8 +188,8 @@ def load_models(models: list[Any], env: EnvRef) -> tuple[list[ImportedModel], _E
 def custom_env_checks(
     data: dict[str, Any], env: str, shift: Any, values: list[float] | None
 ) -> _Errors:
-    """The env of a bring-your-own spec (registered, makeable, Discrete actions, 1-D Box
-    observations) and its shift parameter (``shift.param`` an attribute, ``shift.kwarg`` a
+    """The env of a bring-your-own spec (registered, makeable, Discrete actions, a Box
+    observation of any shape) and its shift parameter (``shift.param`` an attribute, ``shift.kwarg`` a
     constructor keyword); ``values`` None when the grid is invalid by itself."""
     kwargs = data.get("env_kwargs") or {}
     module = data.get("env_module")
