@@ -141,10 +141,9 @@ def model_bytes(entry: ModelSource, env: EnvRef) -> bytes:
     """The agent bytes of one model entry (the zip, or a packed torch Q-network), checked
     against ``env``; ValueError saying what is wrong."""
     from ccalib.agents.sources import read_hub, read_zoo
+    from ccalib.agents.torchnet import is_qnet, pack
 
     if entry.torch is not None:
-        from ccalib.agents.torchnet import pack
-
         weights = read_model_source(entry.torch.weights, None)
         return pack(entry.torch.factory, weights, entry.torch.gamma, *env_spaces(env),
                     name=entry.torch.weights)  # fmt: skip
@@ -153,8 +152,15 @@ def model_bytes(entry: ModelSource, env: EnvRef) -> bytes:
             entry.hub, entry.filename, entry.revision  # type: ignore[arg-type]
         )  # fmt: skip
         _check_trained_env(run, env)
-        return run.blob
-    return read_model_source(entry.path, entry.uri)
+        blob = run.blob
+    else:
+        blob = read_model_source(entry.path, entry.uri)
+    if is_qnet(blob):  # it names a factory to import: code, which only a spec may name
+        raise ValueError(
+            f"{entry.label} is a packed torch Q-network; give it as torch: {{factory, weights, "
+            "gamma}} (a model file never names code to import)"
+        )
+    return blob
 
 
 def load_models(models: list[Any], env: EnvRef) -> tuple[list[ImportedModel], _Errors]:

@@ -151,6 +151,7 @@ def test_every_source_runs_in_one_experiment(
         ("zoo-env", "agents.models.0.zoo", "was trained in CartPole-v1"),
         ("two", "agents.models.0", "give exactly one of path, uri, zoo, hub, torch"),
         ("twice", "agents.models.1.zoo", "the same model as agents.models.0"),
+        ("packed", "agents.models.0.path", "is a packed torch Q-network; give it as torch:"),
     ],
 )  # fmt: skip
 def test_a_bad_source_exits_2_and_writes_nothing(
@@ -169,7 +170,17 @@ def test_a_bad_source_exits_2_and_writes_nothing(
         "zoo-env": {"zoo": str(sources["zoo"])},
         "two": {"zoo": str(sources["zoo"]), "path": str(sources["qrdqn"])},
         "twice": {"path": str(sources["zoo"] / f"{ENV}.zip")},
+        "packed": {"path": str(tmp_path / "packed.zip")},  # it would name code to import
     }[case]
+    if case == "packed":
+        import gymnasium as gym
+
+        from ccalib.agents.torchnet import pack
+
+        made = gym.make(ENV)
+        blob = pack("cleanrl_q:make_q", sources["weights"].read_bytes(), 0.99,
+                    made.observation_space, made.action_space)  # fmt: skip
+        (tmp_path / "packed.zip").write_bytes(blob)
     spec = _spec([entry, {"zoo": str(sources["zoo"])}] if case == "twice" else [entry], "bad")
     if case == "zoo-env":  # the run trained on CartPole; this experiment is Acrobot's
         spec["env"] = "Acrobot-v1"
