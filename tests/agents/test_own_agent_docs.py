@@ -36,7 +36,7 @@ def test_the_page_has_an_example_per_source() -> None:
 def test_every_example_runs_as_written(tmp_path: Path) -> None:
     (tmp_path / ".venv").symlink_to(Path(sys.executable).parents[1])
     env = {**os.environ, "OMP_NUM_THREADS": "1", "HF_HUB_CACHE": str(tmp_path / "hf"),
-           "HF_HUB_OFFLINE": "1", "RAY_TMPDIR": str(tmp_path / "ray")}  # fmt: skip
+           "HF_HUB_OFFLINE": "1"}  # fmt: skip
     env.pop("PYTHONPATH", None)
     for block in blocks():
         if "hub:sb3/dqn-CartPole-v1" in block:  # the page's rl-zoo3 run, as the Hub serves it
