@@ -265,8 +265,8 @@ def mlp_layers(
     layers = list(seq)
     if layers and isinstance(layers[0], th.nn.Flatten):
         layers = layers[1:]
-    hidden, last = layers[:-1], layers[-1:] or [None]
-    ok = isinstance(last[0], th.nn.Linear) and len(hidden) % 2 == 0 and bool(hidden)
+    hidden = layers[:-1]
+    ok = bool(hidden) and isinstance(layers[-1], th.nn.Linear) and len(hidden) % 2 == 0
     ok = ok and all(
         isinstance(lin, th.nn.Linear) and isinstance(act, th.nn.ReLU)
         for lin, act in zip(hidden[::2], hidden[1::2], strict=True)
@@ -281,8 +281,9 @@ def mlp_layers(
             f"layers ending in a Linear that computes the forward), got {type(module).__name__}: "
             f"{module}"
         )
+    linears: list[th.nn.Linear] = hidden[::2]  # type: ignore[assignment]  # checked above
     return [
         (lin.weight.detach().cpu().numpy().astype(np.float32),
          lin.bias.detach().cpu().numpy().astype(np.float32))
-        for lin in hidden[::2]
+        for lin in linears
     ]  # fmt: skip
