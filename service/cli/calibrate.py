@@ -125,6 +125,7 @@ def calibrate(
         env=env, physics="consistent", agent=info.sha256, method=spec.name,
         params=spec.calibrator_params(), transitions=transitions, seed=seed, gamma=info.gamma,
         env_module=env_module or None,
+        env_kwargs=None if isinstance(ref, str) or not ref.kwargs else dict(ref.kwargs),
     )  # fmt: skip  # the agent is the model file's sha256: no train job made it
     agent = {"bytes": blob, "env": env, "algo": info.algo, "seed": None,
              "hparams": {"gamma": info.gamma}}  # fmt: skip

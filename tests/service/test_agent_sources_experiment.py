@@ -219,11 +219,26 @@ def test_calibrate_takes_every_source_and_refuses_bad_ones(
             ENV,
         ],  # fmt: skip
     }
+    # a run trained with env keywords is calibrated in that env (args.yml's env_kwargs)
+    import shutil
+
+    keyed = tmp_path / "keyed-run"
+    shutil.copytree(sources["zoo"], keyed)
+    args_yml = keyed / ENV / "args.yml"
+    text = args_yml.read_text().replace(
+        "- - env_kwargs\n    - null", "- - env_kwargs\n    - {sutton_barto_reward: true}"
+    )
+    assert text != args_yml.read_text()
+    args_yml.write_text(text)
+    ok["zoo-kwargs"] = [str(keyed)]
     for name, args in ok.items():
         out = tmp_path / name
         result = CliRunner().invoke(app, ["calibrate", *args, *common, "--out", str(out)])
         assert result.exit_code == 0, (name, result.output)
-        assert 0.0 <= json.loads((out / "summary.json").read_text())["coverage"] <= 1.0
+        summary = json.loads((out / "summary.json").read_text())
+        assert 0.0 <= summary["coverage"] <= 1.0
+        kwargs = {"sutton_barto_reward": True} if name == "zoo-kwargs" else None
+        assert summary.get("env_kwargs") == kwargs, (name, summary)
     bad = {
         "ppo": ([str(sources["ppo"]), "--env", ENV], "it is a PPO model"),
         "hub": (["hub:sb3/not-cached"], "in the local cache (HF_HUB_OFFLINE is on)"),
