@@ -57,13 +57,26 @@ def _agent(model: dict[str, Any], env: Any = None) -> Any:
     algorithm or a :class:`ccalib.envs.GymEnv` (``env``)."""
     from ccalib.agents import TrainedAgent
     from ccalib.agents.algorithms import ALGO_CLASSES
-    from ccalib.agents.imported import load_imported
 
     if (env is not None and not isinstance(env, str)) or model["algo"] not in ALGO_CLASSES:
-        return load_imported(model["bytes"])
+        return _imported(model["bytes"], env)
     return TrainedAgent.from_bytes(
         model["bytes"], model["env"], model["algo"], seed=model["seed"], hparams=model["hparams"]
     )
+
+
+def _imported(blob: bytes, env: Any) -> Any:
+    """The imported agent of ``blob`` for ``env``. A channel-first image model takes the
+    channel-last images SB3 transposed for it (:func:`ccalib.agents.imported.load_imported`,
+    from the bytes alone), unless the env's own space is the model's: a channel-first env,
+    which SB3 did not transpose (the space of a gymnasium env is read only then)."""
+    from ccalib.agents.imported import load_imported
+    from ccalib.envs import check_gym_env
+
+    agent = load_imported(blob)
+    if agent.transposed and env is not None and not isinstance(env, str):
+        agent = agent.for_env(check_gym_env(env)[0])
+    return agent
 
 
 def _nominal_return(q_fn: Any, env: Any, payload: TrainPayload) -> float:
@@ -136,7 +149,7 @@ def screen_imported(payload: TrainPayload, model_bytes: bytes | None) -> dict[st
     """A model-provided agent: check its bytes are the payload's (``model.sha256``) and screen
     it on the nominal env; the result has a training's shape (no curve, zero seconds)."""
     from ccalib.agents.environment import environment
-    from ccalib.agents.imported import load_imported, sha256
+    from ccalib.agents.imported import sha256
 
     _one_thread()
     want = (payload.model or {}).get("sha256")
@@ -145,7 +158,7 @@ def screen_imported(payload: TrainPayload, model_bytes: bytes | None) -> dict[st
     return {
         "model": model_bytes,
         "nominal_return": _nominal_return(
-            load_imported(model_bytes).q_fn(), _env(payload), payload
+            _imported(model_bytes, _env(payload)).q_fn(), _env(payload), payload
         ),
         "curve": {},
         "train_seconds": 0.0,

@@ -103,21 +103,28 @@ def _online_network(model: OffPolicyAlgorithm) -> tuple[th.nn.Module, th.nn.Sequ
     return q_net, getattr(q_net, "q_net", th.nn.Sequential()), False
 
 
-def q_function(model: OffPolicyAlgorithm) -> QFn:
+def q_function(model: OffPolicyAlgorithm, transposed: bool = False) -> QFn:
     """Batched Q adapter on the ONLINE network: (B, *obs_shape) or flattened (B, prod(obs_shape))
-    float32 -> (B, n_actions) float32, ``obs_shape`` the model's observation space's shape.
+    float32 -> (B, n_actions) float32, ``obs_shape`` the env's observation shape: the model's
+    observation space's shape, or with ``transposed`` the channel-last (H, W, C) of an env
+    whose images SB3 transposed to the model's (C, H, W) (``VecTransposeImage``): those are
+    transposed to (B, C, H, W) before the network, and (B, C, H, W) batches are taken as they
+    are (as SB3's ``predict`` does).
 
     The thesis scores with the online Q (docs/semantics.md#q-used-in-scores). For QR-DQN the
     Q-value is the mean of the quantiles, Q(s, a) = (1/N) sum_i theta_i(s, a) (Dabney et al.
     2018), as sb3-contrib's ``predict`` takes it. Runs under ``torch.inference_mode``, at most
     ``Q_CHUNK_ROWS`` rows per forward pass.
     """
-    obs_shape = tuple(model.observation_space.shape or ())
+    net_shape = tuple(model.observation_space.shape or ())
+    obs_shape = (*net_shape[1:], net_shape[0]) if transposed else net_shape
     net, _, quantiles = _online_network(model)
     device = model.device
     allowed = f"(B, {', '.join(map(str, obs_shape))})"
     if len(obs_shape) != 1:
         allowed += f" or (B, {math.prod(obs_shape)})"
+    if transposed:
+        allowed += f" or the network's (B, {', '.join(map(str, net_shape))})"
 
     def forward(rows: np.ndarray) -> np.ndarray:
         out = net(th.as_tensor(rows, device=device))
@@ -127,8 +134,11 @@ def q_function(model: OffPolicyAlgorithm) -> QFn:
         batch = np.asarray(obs, dtype=np.float32)
         if batch.ndim == 2 and batch.shape[1] == math.prod(obs_shape):
             batch = batch.reshape(len(batch), *obs_shape)  # the flattened observations
-        if batch.ndim != 1 + len(obs_shape) or batch.shape[1:] != obs_shape:
+        if transposed and batch.shape[1:] == obs_shape:  # VecTransposeImage.transpose_image
+            batch = batch.transpose(0, 3, 1, 2)
+        if batch.ndim != 1 + len(net_shape) or batch.shape[1:] != net_shape:
             raise ValueError(f"obs has shape {batch.shape}; allowed: {allowed}")
+        batch = _c_strided(batch)
         with th.inference_mode():
             if len(batch) <= Q_CHUNK_ROWS:
                 return forward(batch)
@@ -141,46 +151,114 @@ def q_function(model: OffPolicyAlgorithm) -> QFn:
     return q_fn
 
 
-def hidden_layers(model: OffPolicyAlgorithm) -> list[tuple[np.ndarray, np.ndarray]]:
-    """(weight (out, in), bias (out,)) float32 arrays of every hidden Linear layer of the
-    online Q-network (a DQN's ``q_net``, a QR-DQN's ``quantile_net``), for CC-NN's
-    ``features="embedding"`` (thesis §6.2, :mod:`ccalib.calibration.embedding`): the first
-    takes the flattened observation (B, prod(obs_shape)). An image the policy divides by 255
-    (``normalize_images``) has that division in the first weight.
+def _c_strided(batch: np.ndarray) -> np.ndarray:
+    """``batch``, or a copy of it with C strides when it has others (a transposed view, or a
+    size-1 axis of odd stride): torch picks its convolution by the strides, and another one
+    rounds differently."""
+    strides, step = [], batch.itemsize
+    for n in reversed(batch.shape):
+        strides.append(step)
+        step *= n
+    return batch if batch.strides == tuple(reversed(strides)) else batch.copy(order="C")
 
-    ValueError unless the network is SB3's MLP: a flattening feature extractor, then Linear +
-    ReLU pairs and a final Linear. A CnnPolicy's NatureCNN is refused: its convolutions are no
-    (weight, bias) pairs of Linear layers on the flattened state.
-    """
-    from stable_baselines3.common.preprocessing import is_image_space
-    from stable_baselines3.common.torch_layers import FlattenExtractor
 
-    net, head, _ = _online_network(model)
-    extractor = getattr(net, "features_extractor", None)
-    if not isinstance(extractor, FlattenExtractor):
-        raise ValueError(
-            "features='embedding' needs an MLP Q-network (a flattening features extractor, "
-            f"Linear + ReLU layers); this one's features extractor is "
-            f"{type(extractor).__name__} (a CnnPolicy's convolutions are not Linear layers on "
-            "the flattened state); use features='state'"
-        )
-    mods: list[Any] = list(head)
-    pairs = mods[:-1]
-    ok = bool(mods) and isinstance(mods[-1], th.nn.Linear) and len(pairs) % 2 == 0
-    ok = ok and all(
+def _numpy(param: th.Tensor) -> np.ndarray:
+    return param.detach().cpu().numpy().copy()
+
+
+def _linear_relu_pairs(mods: list[Any], what: str, net: th.nn.Module) -> list[tuple[Any, Any]]:
+    """(weight, bias) arrays of ``mods``, Linear + ReLU pairs; ValueError otherwise."""
+    ok = len(mods) % 2 == 0 and all(
         isinstance(lin, th.nn.Linear) and isinstance(act, th.nn.ReLU)
-        for lin, act in zip(pairs[::2], pairs[1::2], strict=True)
+        for lin, act in zip(mods[::2], mods[1::2], strict=True)
     )
     if not ok:
         raise ValueError(
-            f"features='embedding' needs an MLP Q-network (Linear + ReLU layers), got {net}"
+            f"features='embedding' needs {what} of Linear + ReLU layers, got {net}; use "
+            "features='state'"
         )
-    layers = [
-        (lin.weight.detach().cpu().numpy().copy(), lin.bias.detach().cpu().numpy().copy())
-        for lin in pairs[::2]
+    return [(_numpy(lin.weight), _numpy(lin.bias)) for lin in mods[::2]]
+
+
+def _nature_cnn_layers(extractor: Any, net: th.nn.Module) -> list[tuple[Any, ...]]:
+    """(weight (out, in, kh, kw), bias (out,), stride (sh, sw)) of each Conv2d of NatureCNN's
+    ``cnn`` (Conv2d + ReLU pairs, then Flatten) and (weight, bias) of its ``linear`` (Linear
+    + ReLU)."""
+    mods: list[Any] = list(extractor.cnn)
+    convs, pairs = mods[:-1], mods[-1:]
+    ok = bool(convs) and len(convs) % 2 == 0 and isinstance(pairs[0], th.nn.Flatten)
+    ok = ok and all(
+        isinstance(conv, th.nn.Conv2d) and isinstance(act, th.nn.ReLU)
+        and conv.padding in ((0, 0), 0) and conv.dilation == (1, 1) and conv.groups == 1
+        and conv.bias is not None
+        for conv, act in zip(convs[::2], convs[1::2], strict=True)
+    )  # fmt: skip
+    if not ok:
+        raise ValueError(
+            "features='embedding' needs NatureCNN's Conv2d + ReLU layers (no padding) and a "
+            f"Flatten, got {net}; use features='state'"
+        )
+    layers: list[tuple[Any, ...]] = [
+        (_numpy(conv.weight), _numpy(conv.bias), tuple(conv.stride)) for conv in convs[::2]
     ]
-    if layers and model.policy.normalize_images and is_image_space(model.observation_space):
-        layers[0] = (layers[0][0] / np.float32(255.0), layers[0][1])
+    return layers + _linear_relu_pairs(list(extractor.linear), "NatureCNN's linear", net)
+
+
+def hidden_layers(model: OffPolicyAlgorithm, transposed: bool = False) -> list[tuple[Any, ...]]:
+    """The hidden layers of the online Q-network (a DQN's ``q_net``, a QR-DQN's
+    ``quantile_net``) as float32 arrays, for CC-NN's ``features="embedding"`` (thesis §6.2,
+    :mod:`ccalib.calibration.embedding`); they take the flattened observation
+    (B, prod(obs_shape)) in the env's layout (``transposed``: the channel-last (H, W, C) of
+    an env whose images SB3 transposed to the model's (C, H, W), ``VecTransposeImage``).
+
+    - SB3's MLP (a flattening feature extractor, Linear + ReLU pairs, a final Linear): the
+      (weight (out, in), bias (out,)) of every hidden Linear layer; with ``transposed`` the
+      first weight's columns are permuted to read the (H, W, C) flattening;
+    - a CnnPolicy's NatureCNN: the image input (the env's shape, the permutation of its axes
+      to (C, H, W)), its Conv2d layers (weight (out, in, kh, kw), bias (out,), stride (sh,
+      sw)), its Linear layer and the head's hidden Linear layers (the tuples of
+      :data:`ccalib.calibration.embedding.Layers`).
+
+    An image the policy divides by 255 (``normalize_images``, SB3's ``preprocess_obs``) has
+    that division in the first weight. ValueError for any other network.
+    """
+    from stable_baselines3.common.preprocessing import is_image_space
+    from stable_baselines3.common.torch_layers import FlattenExtractor, NatureCNN
+
+    net, head, _ = _online_network(model)
+    extractor = getattr(net, "features_extractor", None)
+    mods: list[Any] = list(head)
+    if not mods or not isinstance(mods[-1], th.nn.Linear):
+        raise ValueError(
+            f"features='embedding' needs a Q-network ending in a Linear layer, got {net}"
+        )
+    shape = tuple(model.observation_space.shape or ())
+    if transposed and len(shape) != 3:
+        raise ValueError(f"transposed needs a (C, H, W) observation space, got {shape}")
+    if isinstance(extractor, NatureCNN):
+        head_layers = _linear_relu_pairs(mods[:-1], "a head", net)
+        env_shape = (*shape[1:], shape[0]) if transposed else shape
+        image = (env_shape, (2, 0, 1) if transposed else (0, 1, 2))
+        layers: list[tuple[Any, ...]] = [image, *_nature_cnn_layers(extractor, net), *head_layers]
+        first = 1
+    elif isinstance(extractor, FlattenExtractor):
+        layers = list(_linear_relu_pairs(mods[:-1], "an MLP Q-network", net))
+        first = 0
+        if layers and transposed:  # column (h, w, c) of the env's flattening is (c, h, w)'s
+            order = np.arange(math.prod(shape)).reshape(shape).transpose(1, 2, 0).reshape(-1)
+            layers[0] = (layers[0][0][:, order], layers[0][1])
+    else:
+        raise ValueError(
+            "features='embedding' needs SB3's MLP or NatureCNN Q-network; this one's features "
+            f"extractor is {type(extractor).__name__}; use features='state'"
+        )
+    if (
+        len(layers) > first
+        and model.policy.normalize_images
+        and is_image_space(model.observation_space)
+    ):  # SB3's preprocess_obs: obs / 255, linear in the first layer's input
+        weight, *rest = layers[first]
+        layers[first] = (weight / np.float32(255.0), *rest)
     return layers
 
 

@@ -50,6 +50,7 @@ from ccalib.calibration.embedding import (
     Layers,
     check_layers,
     embed,
+    feature_width,
     layers_from_arrays,
     layers_to_arrays,
 )
@@ -102,7 +103,8 @@ class CCNN(BaseCalibrator):
     offsets when no candidate is within it; docs/semantics.md#fallback-rules).
     ``features``: "state" (default) or "embedding": the neighbours are searched among the
     activations of the Q-network's last hidden layer (thesis §6.2), whose weights
-    :meth:`use_embedding` gives before ``fit`` (:func:`ccalib.agents.hidden_layers`).
+    :meth:`use_embedding` gives before ``fit`` (:func:`ccalib.agents.hidden_layers`; an MLP's
+    Linear layers or NatureCNN's convolutions and Linear layers, saved with the calibrator).
     """
 
     def __init__(
@@ -147,8 +149,10 @@ class CCNN(BaseCalibrator):
 
     # ------------------------------------------------------------------ fitting
     def use_embedding(self, layers: Layers) -> CCNN:
-        """Give the hidden layers (weight (out, in), bias (out,)) of the Q-network whose last
-        activations are the features under ``features="embedding"``; returns self."""
+        """Give the hidden layers of the Q-network whose last activations are the features
+        under ``features="embedding"`` (:data:`ccalib.calibration.embedding.Layers`: Linear
+        layers (weight (out, in), bias (out,)), after an image input and Conv2d layers for a
+        convolutional network); returns self."""
         self.embedding_ = check_layers(layers)
         return self
 
@@ -161,7 +165,7 @@ class CCNN(BaseCalibrator):
                 "features='embedding' needs the Q-network's hidden layers: call "
                 "use_embedding(ccalib.agents.hidden_layers(model)) before fit"
             )
-        return embed(check_layers(self.embedding_, x.shape[1]), x)
+        return embed(check_layers(self.embedding_, x.shape[1], copy=False), x)
 
     def _fit(self, x: np.ndarray, a: np.ndarray, e: np.ndarray, ok: np.ndarray) -> None:
         """Standardise the states (or embeddings) and build the per-action indexes
@@ -366,7 +370,7 @@ class CCNN(BaseCalibrator):
         n = self.point_scores_.shape[0]
         if self.features == "embedding":
             self.embedding_ = check_layers(layers_from_arrays(arrays), self.obs_dim)
-        dim = self.obs_dim if self.embedding_ is None else self.embedding_[-1][0].shape[0]
+        dim = self.obs_dim if self.embedding_ is None else feature_width(self.embedding_)
         if self.points_.shape != (n, dim) or self.point_actions_.shape != (n,):
             raise ValueError("inconsistent point arrays")
         self._build()

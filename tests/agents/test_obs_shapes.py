@@ -1,8 +1,10 @@
 """SB3 DQN zips whose observation space is a Box of any shape load as data: a (5, 5) matrix
 (highway-env's kinematics observation) with the MlpPolicy, a 36 x 36 x 1 uint8 image with the
-CnnPolicy (SB3 stores it as (1, 36, 36)) or the MlpPolicy. The Q-values equal SB3's own forward
-on (B, *shape) and on flattened (B, prod(shape)) observations; the hidden layers reproduce an
-MLP's penultimate activations on the flattened observations and are refused for a CNN."""
+CnnPolicy (SB3 stores it as (1, 36, 36), VecTransposeImage's transposition, which is the env's
+space to ccalib) or the MlpPolicy. The Q-values equal SB3's own forward on (B, *shape) and on
+flattened (B, prod(shape)) observations; the hidden layers reproduce the penultimate
+activations on the flattened observations, an MLP's and NatureCNN's
+(tests/agents/test_image_agents.py: images of three channels)."""
 
 from __future__ import annotations
 
@@ -124,15 +126,25 @@ def test_a_cnn_policy_gives_sb3s_q_values(cnn_blob: bytes) -> None:
     np.testing.assert_array_equal(agent.q_fn()(obs).argmax(axis=1), greedy)
 
 
-def test_a_cnn_policy_has_no_hidden_layers_for_the_embedding(cnn_blob: bytes) -> None:
-    with pytest.raises(ValueError, match="features extractor is NatureCNN .* use features='state'"):
-        hidden_layers(load_imported(cnn_blob).model)
+def test_a_cnn_policys_hidden_layers_give_naturecnns_features(cnn_blob: bytes) -> None:
+    own = sb3(cnn_blob)
+    layers = check_layers(hidden_layers(load_imported(cnn_blob).model), obs_dim=36 * 36)
+    assert [np.shape(layer[0]) for layer in layers[1:]] == [
+        (32, 1, 8, 8), (64, 32, 4, 4), (64, 64, 3, 3), (512, 64)
+    ]  # fmt: skip
+    obs = batch(own.observation_space, 16)
+    with th.no_grad():
+        want = own.q_net.extract_features(th.as_tensor(obs), own.q_net.features_extractor)
+    got = embed(layers, obs.reshape(len(obs), -1))
+    np.testing.assert_allclose(got, want.numpy(), rtol=1e-4, atol=1e-5)
 
 
-def test_a_channel_first_model_is_refused_for_the_channel_last_env(cnn_blob: bytes) -> None:
+def test_a_channel_first_model_is_the_channel_last_envs_transposed(cnn_blob: bytes) -> None:
     info = model_info(cnn_blob)
-    with pytest.raises(ValueError, match=r"\(1, 36, 36\).*\(36, 36, 1\).*VecTransposeImage"):
-        check_model_spaces(info, IMAGE, info.action_space, "Image-v0")
+    check_model_spaces(info, IMAGE, info.action_space, "Image-v0")  # SB3's VecTransposeImage
+    two = gym.spaces.Box(0, 255, (36, 36, 2), np.uint8)
+    with pytest.raises(ValueError, match=r"\(1, 36, 36\).*\(36, 36, 2\).*VecTransposeImage"):
+        check_model_spaces(info, two, info.action_space, "Image-v0")
 
 
 def test_an_mlp_on_images_has_the_division_by_255_in_its_first_layer(tmp_path: Path) -> None:
