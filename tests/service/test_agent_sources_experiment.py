@@ -119,6 +119,18 @@ def test_every_source_runs_in_one_experiment(
     assert [m.seed for m in models] == [0, 1, 7, 3]
     assert len({m.sha256 for m in models}) == 4
     assert len([j for j in plan(spec) if j.kind == "train"]) == 4
+    # ccalib plan prices it: four screenings, eight calibrations, twelve evaluations
+    from typer.testing import CliRunner
+
+    from service.cli.app import app
+
+    path = tmp_path / "sources.yaml"
+    path.write_text(yaml.safe_dump(_spec(_models(sources))))
+    priced = CliRunner().invoke(app, ["plan", str(path), "--db", f"sqlite:///{tmp_path}/none.db"])
+    assert priced.exit_code == 0, priced.output
+    cells = [[c.strip() for c in line.split("│")] for line in priced.output.splitlines()]
+    rows = {c[1]: c[3] for c in cells if len(c) > 3 and c[1] in ("train", "calibrate", "evaluate")}
+    assert rows == {"train": "4", "calibrate": "8", "evaluate": "12"}, priced.output
     with Workspace.resolve(tmp_path / "ws") as ws:
         store = ws.store()
         summary = Driver(store, ws.artefacts(), ws.tracker()).run(spec)
