@@ -113,7 +113,7 @@ def calibrate(
     ),
     seed: Annotated[int, typer.Option(min=0, help="First reset seed of the episodes")] = 0,
 ) -> None:
-    """Calibrate your own DQN: writes DIR/calibrator and the MLflow pyfunc model DIR/policy."""
+    """Calibrate your own Q-learner: writes DIR/calibrator and the MLflow pyfunc model DIR/policy."""
     from service.tracking.policy import example_observations, save_calibrated_policy
     from workers.jobs import CalibratePayload
     from workers.tasks import run_calibrate
