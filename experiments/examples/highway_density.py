@@ -5,7 +5,7 @@ evaluated as the traffic gets denser (``config.vehicles_density``, a key of the 
 
 From the repository root (``pip install highway-env``, in the ``dev`` extra)::
 
-    .venv/bin/python experiments/examples/highway_density.py --out highway --seeds 5
+    .venv/bin/python experiments/examples/highway_density.py --out highway --seeds 3
     .venv/bin/ccalib run highway/highway-density.yaml
 
 The first command trains the agents with plain stable-baselines3 (ccalib plays no part: these
@@ -31,7 +31,7 @@ import yaml
 from stable_baselines3 import DQN
 
 ENV_ID = "highway-fast-v0"
-DENSITIES = [1.0, 1.5, 2.0, 2.5, 3.0]  # 1.0 is highway-env's default (the nominal env)
+DENSITIES = [1.0, 2.0, 3.0]  # 1.0 is highway-env's default (the nominal env)
 
 
 def train(path: Path, steps: int, seed: int) -> None:
@@ -82,8 +82,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--out", type=Path, default=Path("highway"))
     parser.add_argument("--steps", type=int, default=20_000, help="training steps per agent")
-    parser.add_argument("--seeds", type=int, default=5, help="agents 0 .. seeds-1")
-    parser.add_argument("--episodes", type=int, default=50, help="episodes per shift value")
+    parser.add_argument("--seeds", type=int, default=3, help="agents 0 .. seeds-1")
+    parser.add_argument("--episodes", type=int, default=30, help="episodes per shift value")
     parser.add_argument("--spec-only", action="store_true", help="write the spec, train nothing")
     args = parser.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
