@@ -78,6 +78,12 @@ brute force 2.1 s / 0.41 s, cKDTree 4.1 s / 0.70 s, scikit-learn's KD-tree 11.7 
 (docs/semantics.md#cc-nn)."""
 
 
+TREE_KERNEL = "select"
+"""The compiled tree's search kernel (:meth:`ccalib.calibration.kdtree.StateTree.offsets`):
+"select", or "heap", the kernel it replaced, which gives the same answers bit for bit (kept
+for the benchmarks and tests)."""
+
+
 def _neighbour_quantile(neighbour_scores: np.ndarray, rank: int) -> np.ndarray:
     """(B, k) scores -> (B,) their order statistic of 0-based ``rank``."""
     return np.partition(neighbour_scores, rank, axis=1)[:, rank]
@@ -208,6 +214,7 @@ class CCNN(BaseCalibrator):
         # cKDTree's answers come from the compiled tree (kdtree.py): the same, searched faster
         compiled = resolve_index(self._index_kind()) == "ckdtree"
         self._trees: list[StateTree | None] | None = [] if compiled else None
+        self._tree_kernel = TREE_KERNEL  # "heap": the previous kernel, the same answers
         self._rows = self._groups()
         scores = winsorised(self.point_scores_, self.winsorise)  # (N,); a copy when 0
         self._group_scores = [scores[rows] for rows in self._rows]
@@ -285,7 +292,12 @@ class CCNN(BaseCalibrator):
                 tree = self._trees[g]
                 if tree is not None:
                     out[:, a], mask[:, a] = tree.offsets(
-                        self._features(z, a), self.k, self._rank, self.cutoffs_[g], self.fallback_
+                        self._features(z, a),
+                        self.k,
+                        self._rank,
+                        self.cutoffs_[g],
+                        self.fallback_,
+                        kernel=self._tree_kernel,
                     )
             return out, mask
         for a in range(self.n_actions):

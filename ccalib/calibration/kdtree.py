@@ -15,6 +15,18 @@ neighbours, and so the offset, are cKDTree's. A box is skipped only when its nea
 farther than the current k-th distance by a relative margin of 1e-9, far above the rounding
 of a sum of squares (tests/calibration/test_kdtree.py checks against cKDTree and brute force). Single-threaded (numba, no parallel loops), compiled once per machine
 and cached beside this file.
+
+Two kernels walk the same tree in the same order and compute the same squared distances. The
+default (:func:`_select_offsets`) keeps the k nearest in an unsorted array with its largest
+tracked by a branch-free scan, filters each leaf's points against the current k-th distance
+before touching that array, takes box distances without branches and the score's order
+statistic by repeated min / max removal: 1.4-1.8x faster than the binary max-heap of
+:func:`_heap_offsets` (benchmarks/results/calibration.md). Without a tie at the k-th distance
+the k nearest are one set, so both kernels find the same neighbours and the same offset. A
+tie (a point left out at exactly the k-th squared distance: duplicate states) is detected
+exactly, and those look-ups are answered by the heap kernel, so every answer, ties included,
+is the heap kernel's (``StateTree.offsets(..., kernel="heap")``, kept for the benchmarks and
+tests).
 """
 
 from __future__ import annotations
@@ -88,36 +100,50 @@ class StateTree:
         self.highs = np.ascontiguousarray(np.asarray(highs, dtype=np.float64).reshape(-1, d))
         # a depth-first walk holds at most one pending sibling per level, plus the pair pushed
         self.stack_size = max(depth) + 4
+        self.max_leaf = int((self.stops - self.starts).max()) if n else 0
 
     def offsets(
-        self, queries: np.ndarray, k: int, rank: int, radius: float, fallback: float
+        self,
+        queries: np.ndarray,
+        k: int,
+        rank: int,
+        radius: float,
+        fallback: float,
+        kernel: str = "select",
     ) -> tuple[np.ndarray, np.ndarray]:
         """(B, d) queries -> ((B,) offsets, (B,) bool fallback): the ``rank``-th (0-based)
         smallest score of each query's k nearest points within ``radius``, or ``fallback``
-        where fewer than k lie within it."""
+        where fewer than k lie within it. ``kernel``: "select" (default) or "heap" (the
+        binary-heap search it replaces; the same answers, bit for bit)."""
+        if kernel not in ("select", "heap"):
+            raise ValueError(f"kernel must be 'select' or 'heap', got {kernel!r}")
         q = np.ascontiguousarray(queries, dtype=np.float64)
         out = np.full(q.shape[0], float(fallback))
         far = np.ones(q.shape[0], dtype=np.bool_)
-        if self.n >= k and q.shape[0]:
-            bound = inclusive_bound(radius)
-            _neighbour_offsets(
-                self.points,
-                self.scores,
-                self.starts,
-                self.stops,
-                self.children,
-                self.lows,
-                self.highs,
-                q,
-                int(k),
-                int(rank),
-                float(radius),
-                bound * bound,
-                self.stack_size,
-                out,
-                far,
-                _MARGIN,
-            )
+        if self.n < k or not q.shape[0]:
+            return out, far
+        bound = inclusive_bound(radius)
+        args = (self.points, self.scores, self.starts, self.stops, self.children)
+        if kernel == "select":
+            tie = np.zeros(q.shape[0], dtype=np.bool_)
+            _select_offsets(
+                *args, self.lows, self.highs, q, int(k), int(rank), float(radius),
+                bound * bound, self.stack_size, self.max_leaf, out, far, tie, _MARGIN,
+            )  # fmt: skip
+            if not tie.any():
+                return out, far
+            q = np.ascontiguousarray(q[tie])
+            tie_out, tie_far = out[tie], far[tie]
+            _heap_offsets(
+                *args, self.lows, self.highs, q, int(k), int(rank), float(radius),
+                bound * bound, self.stack_size, tie_out, tie_far, _MARGIN,
+            )  # fmt: skip
+            out[tie], far[tie] = tie_out, tie_far
+            return out, far
+        _heap_offsets(
+            *args, self.lows, self.highs, q, int(k), int(rank), float(radius),
+            bound * bound, self.stack_size, out, far, _MARGIN,
+        )  # fmt: skip
         return out, far
 
 
@@ -167,7 +193,7 @@ def _box_sq(
 
 
 @numba.njit(cache=True, nogil=True)
-def _neighbour_offsets(
+def _heap_offsets(
     points: np.ndarray,
     scores: np.ndarray,
     starts: np.ndarray,
@@ -192,6 +218,7 @@ def _neighbour_offsets(
     chosen = np.empty(k)
     d = queries.shape[1]
     q = np.empty(d)
+    # the binary max-heap search (the answers _select_offsets reproduces)
     for qi in range(queries.shape[0]):
         for j in range(d):
             q[j] = queries[qi, j]
@@ -253,4 +280,149 @@ def _neighbour_offsets(
             for j in range(k):
                 chosen[j] = scores[heap_i[j]]
             out[qi] = np.partition(chosen, rank)[rank]
+            far[qi] = False
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _box_sq_flat(
+    q: np.ndarray, lows: np.ndarray, highs: np.ndarray, node: int
+) -> float:  # pragma: no cover - compiled
+    """:func:`_box_sq` without branches (the same value: the gap is 0 inside the box)."""
+    s = 0.0
+    for j in range(q.shape[0]):
+        v = max(lows[node, j] - q[j], q[j] - highs[node, j], 0.0)
+        s += v * v
+    return s
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _argmax(v: np.ndarray, n: int) -> int:  # pragma: no cover - compiled
+    """The first position of the largest of ``v[:n]`` (a max scan, then a search)."""
+    m = v[0]
+    for j in range(1, n):
+        m = max(m, v[j])
+    for j in range(n):
+        if v[j] == m:
+            return j
+    return 0
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _order_stat(v: np.ndarray, n: int, r: int) -> float:  # pragma: no cover - compiled
+    """The ``r``-th (0-based) smallest of ``v[:n]`` by removing the r smallest or the
+    n - 1 - r largest one at a time, whichever is fewer (``v`` is overwritten)."""
+    low = r + 1 <= n - r
+    for _ in range(r if low else n - 1 - r):
+        m = v[0]
+        for j in range(1, n):
+            m = min(m, v[j]) if low else max(m, v[j])
+        for j in range(n):
+            if v[j] == m:
+                v[j] = np.inf if low else -np.inf
+                break
+    m = v[0]
+    for j in range(1, n):
+        m = min(m, v[j]) if low else max(m, v[j])
+    return m
+
+
+@numba.njit(cache=True, nogil=True)
+def _select_offsets(
+    points: np.ndarray,
+    scores: np.ndarray,
+    starts: np.ndarray,
+    stops: np.ndarray,
+    children: np.ndarray,
+    lows: np.ndarray,
+    highs: np.ndarray,
+    queries: np.ndarray,
+    k: int,
+    rank: int,
+    radius: float,
+    bound_sq: float,
+    stack_size: int,
+    max_leaf: int,
+    out: np.ndarray,
+    far: np.ndarray,
+    tie: np.ndarray,
+    margin: float,
+) -> None:  # pragma: no cover - compiled
+    """:func:`_heap_offsets`' walk with the k nearest kept in an unsorted (k,) array whose
+    largest is found by a scan after each replacement. ``tie[qi]`` is set (and the look-up
+    left unanswered) when a point is left out at exactly the final k-th squared distance:
+    rejected at the current k-th, or evicted while another point keeps that value (the k-th
+    never grows, so the last such value is the only candidate)."""
+    stack = np.empty(stack_size, dtype=np.int64)
+    stack_sq = np.empty(stack_size)
+    near = np.empty(k)  # squared distances of the k nearest so far, unsorted
+    near_i = np.empty(k, dtype=np.int64)
+    chosen = np.empty(k)
+    leaf_sq = np.empty(max(max_leaf, 1))
+    keep = np.empty(max(max_leaf, 1), dtype=np.int64)
+    d = queries.shape[1]
+    q = np.empty(d)
+    for qi in range(queries.shape[0]):
+        for j in range(d):
+            q[j] = queries[qi, j]
+        count = 0
+        worst = bound_sq  # a point is taken while its square is below this
+        at = 0  # where the largest of near is
+        left_out = -1.0  # the last squared distance a point was left out at the k-th
+        stack[0] = 0
+        stack_sq[0] = 0.0
+        top = 1
+        while top > 0:
+            top -= 1
+            if stack_sq[top] > worst * (1.0 + margin):
+                continue
+            node = stack[top]
+            left = children[node, 0]
+            if left >= 0:  # the nearer child is walked first
+                right = children[node, 1]
+                near_l = _box_sq_flat(q, lows, highs, left)
+                near_r = _box_sq_flat(q, lows, highs, right)
+                if near_l <= near_r:
+                    stack[top], stack_sq[top] = right, near_r
+                    stack[top + 1], stack_sq[top + 1] = left, near_l
+                else:
+                    stack[top], stack_sq[top] = left, near_l
+                    stack[top + 1], stack_sq[top + 1] = right, near_r
+                top += 2
+                continue
+            lo = starts[node]
+            m = stops[node] - lo
+            for t in range(m):
+                leaf_sq[t] = _sqdist(q, points, lo + t)
+            c = 0  # the leaf's points within the current k-th, in order, without branches
+            for t in range(m):
+                keep[c] = t
+                c += leaf_sq[t] <= worst
+            for u in range(c):
+                t = keep[u]
+                s = leaf_sq[t]
+                if s >= worst:
+                    if s == worst:
+                        left_out = s
+                    continue
+                if count < k:
+                    near[count] = s
+                    near_i[count] = lo + t
+                    count += 1
+                    if count == k:
+                        at = _argmax(near, k)
+                        worst = near[at]
+                    continue
+                near[at] = s
+                near_i[at] = lo + t
+                at = _argmax(near, k)
+                if near[at] == worst:
+                    left_out = worst
+                worst = near[at]
+        if count == k and math.sqrt(worst) <= radius:
+            if left_out == worst:
+                tie[qi] = True
+                continue
+            for j in range(k):
+                chosen[j] = scores[near_i[j]]
+            out[qi] = _order_stat(chosen, k, rank)
             far[qi] = False
