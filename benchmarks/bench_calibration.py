@@ -151,6 +151,113 @@ def selection_table(data, batches: tuple[int, ...], reps: int) -> list[str]:
     return rows
 
 
+def heap_path(nn: CCNN) -> CCNN:
+    """The fitted ``nn`` searching with the compiled tree's binary-heap kernel (the batched
+    search before the "select" kernel; the same answers, bit for bit)."""
+    ref = copy.copy(nn)
+    ref._tree_kernel = "heap"
+    return ref
+
+
+def per_state_offsets(nn: CCNN, obs: np.ndarray) -> None:
+    """The naive baseline: one look-up per state (heap kernel)."""
+    for i in range(obs.shape[0]):
+        nn.offsets_with_fallback(obs[i : i + 1])
+
+
+KERNEL_HEADER = [
+    "| env | k | fallback | DQN µs | naive per-state µs | heap kernel µs | heap / DQN | "
+    "select kernel µs | select / DQN | select speed-up | same |",
+    "|---|---|---|---|---|---|---|---|---|---|---|",
+]
+
+
+def ccnn_kernel_table(data, ks: tuple[int, ...], reps: int, batch: int = 250) -> list[str]:
+    """CC-NN's offsets of every action for a batch of ``batch`` states near the calibration
+    data (as in :func:`selection_table`), k in ``ks``: the DQN forward + argmax, one look-up
+    per state, the heap kernel batched, the select kernel batched (the default), interleaved
+    in one run; same = identical offsets and fallback flags."""
+    rows = list(KERNEL_HEADER)
+    for env_id, (t, q_fn, _, _) in data.items():
+        rng = np.random.default_rng(1)
+        obs = t.obs[rng.integers(0, len(t), batch)] + 0.01 * rng.standard_normal(
+            (batch, t.obs_dim)
+        ).astype(np.float32)
+        for k in ks:
+            nn = CCNN(alpha=0.1, k=k, max_distance_quantile=0.9).fit(t, q_fn, 0.99)
+            heap = heap_path(nn)
+            new, old = nn.offsets_with_fallback(obs), heap.offsets_with_fallback(obs)
+            same = all(np.array_equal(x, y) for x, y in zip(new, old, strict=True))
+            m = interleaved_medians(
+                {
+                    "dqn": lambda o=obs, q=q_fn: np.argmax(q(o), axis=1),
+                    "naive": lambda o=obs, c=heap: per_state_offsets(c, o),
+                    "heap": lambda o=obs, c=heap: c.offsets_with_fallback(o),
+                    "select": lambda o=obs, c=nn: c.offsets_with_fallback(o),
+                },
+                reps,
+            )
+            rows.append(
+                f"| {env_id} | {k} | {new[1].mean():.2f} | {m['dqn'] * 1e6:.0f} | "
+                f"{m['naive'] * 1e6:.0f} | {m['heap'] * 1e6:.0f} | "
+                f"{100 * m['heap'] / m['dqn']:+.0f} % | {m['select'] * 1e6:.0f} | "
+                f"{100 * m['select'] / m['dqn']:+.0f} % | {m['heap'] / m['select']:.2f}× | "
+                f"{'yes' if same else 'NO'} |"
+            )
+    return rows
+
+
+KERNEL_SECTION = "## CC-NN search kernels at batch 250 (k = 50 and 25)"
+
+
+def kernel_section(reps: int) -> str:
+    """The Markdown of the search-kernel section: the random-policy data of :func:`run`."""
+    data = {}
+    for env_id, (d, a) in ENVS.items():
+        t = random_policy_transitions(env_id, 10_000, seed=0)
+        data[env_id] = (t, make_q(d, a, seed=0), None, None)
+    lines = [
+        KERNEL_SECTION,
+        "",
+        "`python -m benchmarks.bench_calibration` writes this section with the others; "
+        '`python -c "from benchmarks.bench_calibration import kernel_report; kernel_report()"` '
+        "re-measures it alone (as here: the other sections are from the earlier full run). "
+        f"Thread-CPU medians of {reps} interleaved repetitions, load average at start "
+        f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} cores (the machine was loaded: "
+        "another experiment ran on both cores, so absolute times are noisy; the ratios of "
+        "a row are measured in the same run). Per env: 10,000 random-policy calibration "
+        "transitions, CC-NN alpha 0.1, cut-off quantile 0.9, state features, every action; "
+        "250 query states near the data. DQN = [256, 256] MLP forward + argmax. Naive = one "
+        "look-up per state. Heap kernel = the compiled tree's batched search before the "
+        'select kernel (`kernel="heap"`); select kernel = the default. Same = identical '
+        "offsets and fallback flags.",
+        "",
+        *ccnn_kernel_table(data, (50, 25), reps),
+    ]
+    return "\n".join(lines) + "\n"
+
+
+def kernel_report() -> None:
+    """Measure :func:`kernel_section` (one torch / BLAS thread) and put it into
+    ``benchmarks/results/calibration.md`` in place of its previous version:
+    ``python -c "from benchmarks.bench_calibration import kernel_report; kernel_report()"``."""
+    from threadpoolctl import threadpool_limits
+
+    torch.set_num_threads(1)
+    with threadpool_limits(limits=1):
+        section = kernel_section(40)
+    text = RESULTS.read_text() if RESULTS.exists() else ""
+    if KERNEL_SECTION in text:
+        head, _, rest = text.partition(KERNEL_SECTION)
+        tail = rest[rest.find("\n## ") + 1 :] if "\n## " in rest else ""
+        text = head + section + ("\n" + tail if tail else "")
+    else:
+        marker = "## CC-NN index comparison"
+        head, _, rest = text.partition(marker)
+        text = head + section + "\n" + marker + rest if rest else text + "\n" + section
+    publish(text, RESULTS)
+
+
 def thesis_ccnn(**options) -> CCNN:
     """CC-NN with the thesis settings of the module docstring (alpha 0.1, k 50, cut-off 0.9)."""
     return CCNN(alpha=0.1, k=50, max_distance_quantile=0.9, **options)
@@ -341,6 +448,7 @@ def run(quick: bool) -> None:
         k: (t, q, disc, thesis_ccnn().fit(t, q, 0.99)) for k, (t, q, disc, _) in data.items()
     }
     lines += selection_table(data_default, (1, 250, 1000) if not quick else (1, 250), reps)
+    lines += ["", *kernel_section(reps).splitlines()]
     lines += ["", "## CC-NN index comparison (k = 50, all four actions)", ""]
     lines += index_table(data, max(5, reps // 3))
     lines += [
