@@ -50,6 +50,7 @@ import torch as th
 from stable_baselines3.common import torch_layers
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 
+from ccalib.agents import torchnet
 from ccalib.agents.algorithms import ALGO_CLASSES
 
 SERIALIZED = ":serialized:"
@@ -134,7 +135,10 @@ def _entry(archive: zipfile.ZipFile, entry: str, name: str) -> bytes:
 
 
 def read_json(blob: bytes, name: str) -> dict[str, Any]:
-    """The zip's ``data`` entry as parsed JSON (nothing deserialised)."""
+    """The zip's ``data`` entry as parsed JSON (nothing deserialised); of an agent's
+    inference weights (:mod:`ccalib.agents.inference`), the fields they keep of it."""
+    if torchnet.is_inference(blob):
+        return torchnet.inference_data(blob, name)
     with _archive(blob, name) as archive:
         if DATA not in archive.namelist():
             raise ValueError(f"model blob for {name!r} has no model data (no {DATA!r} entry)")
@@ -446,7 +450,10 @@ def qrdqn_class(name: str) -> type[OffPolicyAlgorithm]:
 
 
 def read_weights(blob: bytes, name: str) -> dict[str, th.Tensor]:
-    """The policy's ``state_dict`` from ``policy.pth``, read with ``weights_only=True``."""
+    """The policy's ``state_dict`` from ``policy.pth``, read with ``weights_only=True``; of an
+    agent's inference weights, the online network's and a copy of it as the target's."""
+    if torchnet.is_inference(bytes(blob)):
+        return torchnet.inference_weights(bytes(blob), name)
     with _archive(bytes(blob), name) as archive:
         raw = _entry(archive, WEIGHTS, name)
     try:

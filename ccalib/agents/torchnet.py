@@ -39,6 +39,8 @@ import numpy as np
 import torch as th
 
 FORMAT = "ccalib-qnet/1"
+# the same container holding an SB3 agent's online network as data (ccalib.agents.inference)
+INFERENCE_FORMAT = "ccalib-sb3-qnet/1"
 MANIFEST = "qnet.json"
 WEIGHTS = "weights.pt"
 _EPOCH = (1980, 1, 1, 0, 0, 0)  # a fixed zip timestamp: the same inputs give the same bytes
@@ -54,13 +56,54 @@ class QNetInfo:
     action_space: gym.spaces.Discrete
 
 
-def is_qnet(blob: bytes) -> bool:
-    """True when ``blob`` is a zip written by :func:`pack`."""
+def packed_format(blob: bytes) -> str | None:
+    """The ``format`` of a zip holding ``qnet.json`` and ``weights.pt`` (:func:`write_packed`:
+    a torch Q-network of :func:`pack`, or an agent's inference weights of
+    :mod:`ccalib.agents.inference`), or None for any other bytes."""
     try:
         with zipfile.ZipFile(io.BytesIO(blob)) as z:
-            return MANIFEST in z.namelist()
-    except zipfile.BadZipFile:
-        return False
+            if MANIFEST not in z.namelist():
+                return None
+            manifest = json.loads(z.read(MANIFEST))
+    except (zipfile.BadZipFile, OSError, ValueError, EOFError, RuntimeError):
+        return None
+    fmt = manifest.get("format") if isinstance(manifest, dict) else None
+    return str(fmt) if fmt is not None else ""
+
+
+def is_qnet(blob: bytes) -> bool:
+    """True when ``blob`` is a zip written by :func:`pack` (or one that claims to be)."""
+    fmt = packed_format(blob)
+    return fmt is not None and fmt != INFERENCE_FORMAT
+
+
+def write_packed(manifest: dict[str, Any], weights: bytes) -> bytes:
+    """One deterministic zip (stored, fixed timestamps): ``qnet.json`` (``manifest`` as
+    sorted JSON) and ``weights.pt`` (``weights``, a torch file); the same inputs give the
+    same bytes."""
+    buffer = io.BytesIO()
+    with zipfile.ZipFile(buffer, "w", compression=zipfile.ZIP_STORED) as z:
+        for entry, data in (
+            (MANIFEST, json.dumps(manifest, sort_keys=True).encode()),
+            (WEIGHTS, weights),
+        ):
+            z.writestr(zipfile.ZipInfo(entry, date_time=_EPOCH), data)
+    return buffer.getvalue()
+
+
+def read_packed(blob: bytes, name: str, fmt: str) -> tuple[dict[str, Any], bytes]:
+    """(``qnet.json`` parsed, ``weights.pt``'s bytes) of a :func:`write_packed` zip of format
+    ``fmt``; ValueError naming ``name`` otherwise."""
+    try:
+        with zipfile.ZipFile(io.BytesIO(blob)) as z:
+            manifest = json.loads(z.read(MANIFEST))
+            weights = z.read(WEIGHTS)
+    except (zipfile.BadZipFile, KeyError, OSError, ValueError, EOFError, RuntimeError) as exc:
+        raise ValueError(f"{name} is not a packed Q-network ({fmt}): {exc}") from None
+    if not isinstance(manifest, dict) or manifest.get("format") != fmt:
+        found = manifest.get("format") if isinstance(manifest, dict) else None
+        raise ValueError(f"{name} has format {found!r}; allowed: {fmt!r}")
+    return manifest, weights
 
 
 def _bounds(a: np.ndarray) -> Any:
@@ -209,26 +252,11 @@ def pack(
         "observation_space": _box_json(observation_space),
         "n_actions": int(action_space.n),
     }
-    buffer = io.BytesIO()
-    with zipfile.ZipFile(buffer, "w", compression=zipfile.ZIP_STORED) as z:
-        for entry, data in (
-            (MANIFEST, json.dumps(manifest, sort_keys=True).encode()),
-            (WEIGHTS, weights),
-        ):
-            z.writestr(zipfile.ZipInfo(entry, date_time=_EPOCH), data)
-    return buffer.getvalue()
+    return write_packed(manifest, weights)
 
 
 def _entries(blob: bytes, name: str) -> tuple[dict[str, Any], bytes]:
-    try:
-        with zipfile.ZipFile(io.BytesIO(blob)) as z:
-            manifest = json.loads(z.read(MANIFEST))
-            weights = z.read(WEIGHTS)
-    except (zipfile.BadZipFile, KeyError, json.JSONDecodeError) as exc:
-        raise ValueError(f"{name} is not a packed torch Q-network: {exc}") from None
-    if manifest.get("format") != FORMAT:
-        raise ValueError(f"{name} has format {manifest.get('format')!r}; allowed: {FORMAT!r}")
-    return manifest, weights
+    return read_packed(blob, name, FORMAT)
 
 
 def read_info(blob: bytes, name: str = "model") -> QNetInfo:
@@ -287,3 +315,51 @@ def mlp_layers(
          lin.bias.detach().cpu().numpy().astype(np.float32))
         for lin in linears
     ]  # fmt: skip
+
+
+# ---- an SB3 agent's inference weights (written by ccalib.agents.inference.pack) ----
+
+
+def is_inference(blob: bytes) -> bool:
+    """True when ``blob`` is an agent's inference weights (:mod:`ccalib.agents.inference`)."""
+    return packed_format(bytes(blob)) == INFERENCE_FORMAT
+
+
+def online_prefix(state: dict[str, th.Tensor]) -> str:
+    """``q_net`` or ``quantile_net``: the online network's name in a policy's state_dict."""
+    return "quantile_net" if any(k.startswith("quantile_net.") for k in state) else "q_net"
+
+
+def inference_data(blob: bytes, name: str) -> dict[str, Any]:
+    """The SB3 ``data`` fields of inference weights (read as an SB3 zip's ``data`` entry)."""
+    manifest, _ = read_packed(bytes(blob), name, INFERENCE_FORMAT)
+    data = manifest.get("data")
+    if not isinstance(data, dict):
+        raise ValueError(f"{name}: {MANIFEST} has no 'data' object")
+    return data
+
+
+def inference_weights(blob: bytes, name: str) -> dict[str, th.Tensor]:
+    """The policy's ``state_dict`` of inference weights: the online network's tensors (read
+    with ``weights_only=True``) and the target network's, a copy of them (it changes no
+    Q-value). ValueError naming ``name`` for anything else in ``weights.pt``."""
+    _, raw = read_packed(bytes(blob), name, INFERENCE_FORMAT)
+    try:
+        state = th.load(io.BytesIO(raw), map_location="cpu", weights_only=True)
+    except Exception as exc:  # noqa: BLE001 — torch raises many kinds for a bad or unsafe file
+        raise ValueError(
+            f"{name}: {WEIGHTS} is not readable with weights_only=True: "
+            f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"
+        ) from None
+    if not isinstance(state, dict) or not all(
+        isinstance(k, str) and isinstance(v, th.Tensor) for k, v in state.items()
+    ):
+        raise ValueError(f"{name}: {WEIGHTS} is not a state_dict of tensors")
+    prefix = online_prefix(state)
+    if not state or not all(k.startswith(prefix + ".") for k in state):
+        raise ValueError(
+            f"{name}: {WEIGHTS} holds {sorted(state)[:3]}; allowed: the online network's "
+            "tensors only (q_net.* or quantile_net.*)"
+        )
+    target = {prefix + "_target" + k[len(prefix) :]: v.clone() for k, v in state.items()}
+    return {**state, **target}
