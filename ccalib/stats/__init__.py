@@ -11,7 +11,10 @@ Modules: :mod:`~ccalib.stats.ratios` (ratios, IQM, headline), :mod:`~ccalib.stat
 (seed resamples), :mod:`~ccalib.stats.intervals` (percentile / BCa CIs),
 :mod:`~ccalib.stats.improvement_probability`, :mod:`~ccalib.stats.filters` (seed filter,
 below-r_min flags) and :mod:`~ccalib.stats.tables` (pandas ratio and summary tables) and
-:mod:`~ccalib.stats.unpaired` (the headline between two independent groups of agents).
+:mod:`~ccalib.stats.unpaired` (the headline between two independent groups of agents),
+:mod:`~ccalib.stats.familywise` (intervals and decisions adjusted for a family of comparisons:
+max-statistic bootstrap, Bonferroni, Holm) and :mod:`~ccalib.stats.normalised` (the return
+difference normalised by the env's return range, defined near r_min).
 
 Conventions (documented choices for the cases the thesis leaves open):
 
@@ -36,12 +39,26 @@ Conventions (documented choices for the cases the thesis leaves open):
 from ccalib.stats._checks import NanPolicy
 from ccalib.stats.bootstrap import _CHUNK_ELEMENTS as _CHUNK_ELEMENTS
 from ccalib.stats.bootstrap import Statistic, bootstrap_distribution
+from ccalib.stats.familywise import (
+    bonferroni_intervals,
+    bonferroni_level,
+    bootstrap_p_values,
+    family_replicates,
+    holm,
+    simultaneous_ci,
+    simultaneous_intervals,
+)
 from ccalib.stats.filters import any_policy_filter, flag_below_r_min, seed_filter
 from ccalib.stats.improvement_probability import (
     ProbabilityOfImprovement,
     probability_of_improvement,
 )
 from ccalib.stats.intervals import CIMethod, DegenerateIntervalWarning, bootstrap_ci
+from ccalib.stats.normalised import (
+    NormalisedHeadline,
+    normalised_difference,
+    normalised_headline,
+)
 from ccalib.stats.ratios import TRIM, headline, improvement_ratio, iqm
 from ccalib.stats.tables import RATIO_COLUMNS, ratio_table, summarise
 from ccalib.stats.unpaired import UnpairedHeadline, unpaired_headline
@@ -53,17 +70,27 @@ __all__ = [
     "CIMethod",
     "DegenerateIntervalWarning",
     "NanPolicy",
+    "NormalisedHeadline",
     "ProbabilityOfImprovement",
     "Statistic",
+    "bonferroni_intervals",
+    "bonferroni_level",
     "bootstrap_ci",
     "bootstrap_distribution",
+    "bootstrap_p_values",
+    "family_replicates",
     "flag_below_r_min",
     "headline",
+    "holm",
     "improvement_ratio",
     "iqm",
+    "normalised_difference",
+    "normalised_headline",
     "probability_of_improvement",
     "ratio_table",
     "seed_filter",
+    "simultaneous_ci",
+    "simultaneous_intervals",
     "any_policy_filter",
     "summarise",
     "unpaired_headline",
