@@ -238,7 +238,7 @@ def _grid_text(grid: Any) -> str:
 
 def env_tables() -> str:
     """Per env: the defaults the spec resolves, and every shiftable parameter."""
-    from ccalib.agents import R_MIN, REWARD_THRESHOLDS
+    from ccalib.agents import R_MIN, RETURN_RANGE, REWARD_THRESHOLDS
     from ccalib.envs import PARAMETERS, SHIFTS, thesis_grid
     from ccalib.envs.specs import TIME_LIMITS
     from service.spec.experiment import ENV_IDS
@@ -246,7 +246,7 @@ def env_tables() -> str:
     defaults = [
         [f"`{env}`", f"`{SHIFTS[env].param}`", f"{SHIFTS[env].nominal:g}",
          _grid_text(thesis_grid(env)), f"{REWARD_THRESHOLDS[env]:g}", f"{R_MIN[env]:g}",
-         TIME_LIMITS[env]]
+         "[{:g}, {:g}]".format(*RETURN_RANGE[env]), TIME_LIMITS[env]]
         for env in ENV_IDS
     ]  # fmt: skip
     params = [
@@ -259,8 +259,10 @@ def env_tables() -> str:
         [
             "### Env-dependent defaults",
             "`agents.threshold` and `evaluation.r_min` default to thesis Table B.3; "
-            "`evaluation.shift.param` to the parameter the thesis shifts.",
-            _table(head + ["threshold", "r_min", "time limit"], defaults),
+            "`evaluation.shift.param` to the parameter the thesis shifts; "
+            "`evaluation.return_range` to the env's return range from its definition "
+            "([semantics.md](semantics.md#return-range)).",
+            _table(head + ["threshold", "r_min", "return range", "time limit"], defaults),
             "### Shiftable parameters",
             "`evaluation.shift.param` may name any of these; every value of the grid must lie "
             "in the valid range.",

@@ -34,6 +34,7 @@ __all__ = [
     "PRESETS",
     "PRESET_NAMES",
     "REWARD_THRESHOLDS",
+    "RETURN_RANGE",
     "R_MIN",
     "resolve_hparams",
     "validate_hparams",
@@ -54,6 +55,21 @@ R_MIN: dict[str, float] = {
     "MountainCar-v0": -200.0,
     "CartPole-v1": 0.0,
     "LunarLander-v3": 0.0,
+}
+
+# The env's return range (r_lo, r_hi) from its definition, not from data: the denominator of the
+# normalised return difference (ccalib.stats.normalised; docs/semantics.md#return-range).
+# CartPole: +1 per step, 500-step limit: returns in [1, 500]; 0 (the thesis's r_min) as floor.
+# MountainCar: -1 per step, the goal step too, 200-step limit: -200 exactly when the goal is
+# never reached; every return is <= -1 (the best reachable is about -86), 0 as the top.
+# Acrobot: -1 per step, 0 on the goal step, 500-step limit: -500 exactly, 0 its supremum.
+# LunarLander: shaping telescopes to no finite definitional bound; the convention is the
+# crash penalty -100 to the "solved" score 200 of the env's documentation.
+RETURN_RANGE: dict[str, tuple[float, float]] = {
+    "Acrobot-v1": (-500.0, 0.0),
+    "MountainCar-v0": (-200.0, 0.0),
+    "CartPole-v1": (0.0, 500.0),
+    "LunarLander-v3": (-100.0, 200.0),
 }
 
 # Thesis Table B.1, one row per env (DQN values; net_arch [256, 256] for every env).
@@ -138,6 +154,7 @@ def _check_tables_cover_env_ids() -> None:
     tables: dict[str, Mapping[str, object]] = {
         "REWARD_THRESHOLDS": REWARD_THRESHOLDS,
         "R_MIN": R_MIN,
+        "RETURN_RANGE": RETURN_RANGE,
         "_TABLE_B1": _TABLE_B1,
         "_CQL_BETA": _CQL_BETA,
     }

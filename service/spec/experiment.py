@@ -178,6 +178,17 @@ class EvaluationSpec(Strict):
     shift: ShiftSpec = Field(default_factory=ShiftSpec)
     r_min: float | None = None
     """The return floor of the improvement ratio (default: thesis Table B.3)."""
+    return_range: tuple[float, float] | None = None
+    """[r_lo, r_hi]: the env's return range, the denominator of the report's normalised return
+    difference (default: ccalib.agents.RETURN_RANGE, from the env's definition)."""
+
+    @field_validator("return_range")
+    @classmethod
+    def _ordered_range(cls, v: tuple[float, float] | None) -> tuple[float, float] | None:
+        if v is not None and not (np.isfinite(v).all() and v[0] < v[1]):
+            raise ValueError("return_range must be two finite numbers [r_lo, r_hi], r_lo < r_hi")
+        return v
+
     pairing: Literal["paired", "unpaired"] = "paired"
     """paired: every policy runs the same episodes; unpaired (the thesis code): each policy
     its own (service.planner.UNPAIRED_SEED_STRIDE)."""
@@ -308,6 +319,14 @@ class ExperimentSpec(Strict):
         r = self.evaluation.r_min
         return float(R_MIN[self.env] if r is None else r)
 
+    def return_range(self) -> tuple[float, float] | None:
+        """The env's return range (r_lo, r_hi), or None for an env without a default that the
+        spec does not give one for (the report then has no normalised difference)."""
+        from ccalib.agents import RETURN_RANGE
+
+        r = self.evaluation.return_range or RETURN_RANGE.get(self.env)
+        return None if r is None else (float(r[0]), float(r[1]))
+
     def spec_hash(self) -> str:
         """The content key of the spec; a field added after the first release enters it only
         when given (:data:`KEYED_WHEN_GIVEN`), so an upgrade leaves existing hashes as they were."""
@@ -318,7 +337,7 @@ KEYED_WHEN_GIVEN: dict[str, frozenset[str]] = {
     "ExperimentSpec": frozenset({"protocol", "env_module", "env_kwargs"}),
     "AgentsSpec": frozenset({"determinism", "seed_filter", "models", "randomise"}),
     "ShiftSpec": frozenset({"kwarg"}),
-    "EvaluationSpec": frozenset({"pairing", "below_r_min", "chunks"}),
+    "EvaluationSpec": frozenset({"pairing", "below_r_min", "chunks", "return_range"}),
     "ReportSpec": frozenset({"thesis_interval"}),
 }
 """Per spec model, the fields added after the first release: left out of the spec hash when at

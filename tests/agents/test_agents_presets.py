@@ -208,3 +208,15 @@ def test_validate_hparams_requires_every_key() -> None:
     del hp["gamma"]
     with pytest.raises(ValueError, match="missing hyperparameter.*gamma"):
         validate_hparams(hp, "ddqn")
+
+
+def test_return_ranges_follow_the_env_definitions() -> None:
+    from ccalib.agents import RETURN_RANGE
+    from ccalib.envs.specs import TIME_LIMITS
+
+    assert set(RETURN_RANGE) == set(envs.ENV_IDS)
+    # +1 per step up to the time limit; -1 per step until the limit (MountainCar, Acrobot)
+    assert RETURN_RANGE["CartPole-v1"] == (0.0, float(TIME_LIMITS["CartPole-v1"]))
+    for env in ("MountainCar-v0", "Acrobot-v1"):
+        assert RETURN_RANGE[env] == (-float(TIME_LIMITS[env]), 0.0)
+    assert RETURN_RANGE["LunarLander-v3"] == (-100.0, 200.0)  # crash penalty .. "solved"

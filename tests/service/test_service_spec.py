@@ -407,3 +407,16 @@ def test_canonical_json_is_still_importable_from_the_spec() -> None:
     from service.keys import canonical_json as keys_json
 
     assert canonical_json is keys_json
+
+
+def test_return_range_defaults_to_the_env_and_is_checked() -> None:
+    from service.spec.experiment import ExperimentSpec
+
+    base = {"name": "x", "env": "MountainCar-v0", "calibration": {"methods": [{"name": "cc-disc"}]}}
+    spec = ExperimentSpec.model_validate(base)
+    assert spec.return_range() == (-200.0, 0.0)
+    given = ExperimentSpec.model_validate({**base, "evaluation": {"return_range": [-200, -80]}})
+    assert given.return_range() == (-200.0, -80.0) and given.spec_hash() != spec.spec_hash()
+    for bad in ([0, 0], [1, 0], [0, float("inf")]):
+        with pytest.raises(ValueError, match="return_range"):
+            ExperimentSpec.model_validate({**base, "evaluation": {"return_range": bad}})
