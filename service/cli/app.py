@@ -18,6 +18,7 @@ from typing import Annotated
 import typer
 
 from service import stopping
+from service.cli.bundle import export, import_
 from service.cli.calibrate import calibrate
 from service.cli.common import (
     Db,
@@ -537,6 +538,10 @@ app.command("plan")(plan)
 
 
 app.command("calibrate")(calibrate)
+
+
+app.command("export")(export)
+app.command("import")(import_)
 
 
 def main() -> None:

@@ -7,7 +7,8 @@ bootstraps that whole statistic, resampling seeds jointly across shift values (d
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import warnings
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -21,6 +22,9 @@ from service.store.reads import agents_frame, coverage_arrays, evaluations_frame
 SUMMARY_COLUMNS = ["env", "algo", "method", "scope", "shift_value", "iqm", "ci_lo", "ci_hi",
                    "n_seeds"]  # fmt: skip
 IMPROVEMENT_COLUMNS = ["algo", "method", "p", "p_lo", "p_hi"]
+FAMILY_COLUMNS = ["algo", "method", "family", "adj_lo", "adj_hi", "p_value", "p_holm",
+                  "holm_excludes_1"]  # fmt: skip
+NORMALISED_COLUMNS = ["algo", "method", "d", "d_lo", "d_hi"]
 COMPARISON_COLUMNS = ["experiment", "env", "physics", "algo", "method", "iqm", "ci_lo", "ci_hi",
                       "n_seeds"]  # fmt: skip
 
@@ -37,6 +41,12 @@ class ExperimentReport:
     evaluations: pd.DataFrame  # mean return per (agent, policy, shift value)
     improvement: pd.DataFrame  # probability of improvement per (algo, method), overall
     coverage: dict[tuple[str, str], dict[str, np.ndarray]]  # (algo, method) -> per-cell arrays
+    # the headlines adjusted for the family of the report's comparisons (familywise_frame)
+    familywise: pd.DataFrame = field(default_factory=lambda: pd.DataFrame(columns=FAMILY_COLUMNS))
+    # the return difference over the env's return range per (algo, method) (normalised_frame)
+    normalised: pd.DataFrame = field(
+        default_factory=lambda: pd.DataFrame(columns=NORMALISED_COLUMNS)
+    )
     folder: Path | None = None  # set once the report is written
     experiment_id: int | None = None  # the experiment's row in the results database
 
@@ -109,10 +119,7 @@ def improvement_frame(ratios: pd.DataFrame, reps: int, level: float, seed: int) 
 
     rows = []
     for (algo, method), g in ratios.groupby(["algo", "method"], sort=True):
-        mu_c = g.pivot(index="seed", columns="shift_value", values="mu_calibrated").dropna()
-        mu_u = g.pivot(index="seed", columns="shift_value", values="mu_uncalibrated").loc[
-            mu_c.index
-        ]
+        mu_c, mu_u = _paired_means(g)
         if mu_c.empty:
             continue
         poi = probability_of_improvement(
@@ -121,6 +128,78 @@ def improvement_frame(ratios: pd.DataFrame, reps: int, level: float, seed: int) 
         rows.append({"algo": algo, "method": method, "p": float(poi.overall),
                      "p_lo": float(poi.overall_lo), "p_hi": float(poi.overall_hi)})  # fmt: skip
     return pd.DataFrame(rows, columns=IMPROVEMENT_COLUMNS)
+
+
+def _paired_means(g: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """(seed x shift value) calibrated and uncalibrated mean returns of one (algo, method), the
+    seeds that have every shift value."""
+    mu_c = g.pivot(index="seed", columns="shift_value", values="mu_calibrated").dropna()
+    mu_u = g.pivot(index="seed", columns="shift_value", values="mu_uncalibrated").loc[mu_c.index]
+    return mu_c, mu_u
+
+
+def familywise_frame(ratios: pd.DataFrame, reps: int, level: float, seed: int) -> pd.DataFrame:
+    """The headlines adjusted for the family of comparisons the report makes.
+
+    The family is every (algo, method) with a defined headline (``m`` = their number). Per
+    member, from the seed-bootstrap replicates of its headline (the matrix, resamples and seed
+    :func:`summary_frame` uses, so ``m = 1`` gives its CI): the percentile interval at the
+    Bonferroni level ``1 - (1 - level) / m``, the percentile-bootstrap p-value of "headline
+    = 1", and Holm's step-down over the family at ``1 - level``
+    (docs/semantics.md#family-wise-intervals)."""
+    from ccalib.stats import (
+        bonferroni_intervals,
+        bootstrap_distribution,
+        bootstrap_p_values,
+        holm,
+    )
+
+    used = ratios.dropna(subset=["ratio"])
+    if "below_r_min" in used.columns:
+        used = used[~used["below_r_min"].astype(bool)]
+    if used.empty:
+        return pd.DataFrame(columns=FAMILY_COLUMNS)
+    keys, boots = [], []
+    for key, g in used.groupby(["algo", "method"], sort=True):
+        x = g.pivot(index="seed", columns="shift_value", values="ratio").to_numpy(np.float64)
+        keys.append(key)
+        boots.append(bootstrap_distribution(x, None, reps, seed, nan_policy="omit"))
+    boot, m = np.column_stack(boots), len(keys)
+    with warnings.catch_warnings():  # resamples drawing only missing seeds: dropped
+        warnings.simplefilter("ignore", RuntimeWarning)
+        lo, hi = bonferroni_intervals(boot, level, m)
+    p = bootstrap_p_values(boot)
+    adjusted, reject = holm(p, level)
+    rows = [{"algo": a, "method": k, "family": m, "adj_lo": float(lo[i]), "adj_hi": float(hi[i]),
+             "p_value": float(p[i]), "p_holm": float(adjusted[i]),
+             "holm_excludes_1": bool(reject[i])}
+            for i, (a, k) in enumerate(keys)]  # fmt: skip
+    return pd.DataFrame(rows, columns=FAMILY_COLUMNS)
+
+
+def normalised_frame(
+    ratios: pd.DataFrame, return_range: tuple[float, float] | None, reps: int, level: float,
+    seed: int,
+) -> pd.DataFrame:  # fmt: skip
+    """Per (algo, method): the headline of the return difference over the env's return range
+    and its CI (``ccalib.stats.normalised_headline``), over every (seed, shift value) row, those
+    below r_min included, as P(improvement); empty without a return range."""
+    from ccalib.stats import DegenerateIntervalWarning, normalised_headline
+
+    if return_range is None or not len(ratios):
+        return pd.DataFrame(columns=NORMALISED_COLUMNS)
+    rows = []
+    for (algo, method), g in ratios.groupby(["algo", "method"], sort=True):
+        mu_c, mu_u = _paired_means(g)
+        if mu_c.empty:
+            continue
+        with warnings.catch_warnings():  # one seed: the documented point interval
+            warnings.simplefilter("ignore", DegenerateIntervalWarning)
+            h = normalised_headline(mu_c.to_numpy(), mu_u.to_numpy(), return_range, reps=reps,
+                                    level=level, seed=seed)  # fmt: skip
+        rows.append({"algo": algo, "method": method, "d": h.value, "d_lo": h.ci_lo,
+                     "d_hi": h.ci_hi})  # fmt: skip
+    return pd.DataFrame(rows, columns=NORMALISED_COLUMNS)
 
 
 def summary_frame(ratios: pd.DataFrame, spec: ExperimentSpec) -> pd.DataFrame:
@@ -146,6 +225,7 @@ def build_report(store: Store, name: str, artefacts: Any = None) -> ExperimentRe
     spec = ExperimentSpec.model_validate(exp.spec)
     ratios = ratios_frame(store, exp.id)
     used = usable_ratios(ratios, spec.evaluation.below_r_min)
+    rs = spec.report
     return ExperimentReport(
         name=name,
         spec=spec,
@@ -156,6 +236,8 @@ def build_report(store: Store, name: str, artefacts: Any = None) -> ExperimentRe
         improvement=improvement_frame(used, spec.report.reps, spec.report.level, spec.report.seed),
         coverage=coverage_arrays(store, exp.id, artefacts) if artefacts is not None else {},
         experiment_id=exp.id,
+        familywise=familywise_frame(used, rs.reps, rs.level, rs.seed),
+        normalised=normalised_frame(used, spec.return_range(), rs.reps, rs.level, rs.seed),
     )
 
 

@@ -98,10 +98,13 @@ def _headline(rep: ExperimentReport) -> list[str]:
         "",
         "## Headline (mean over the shift grid of the per-shift IQM)",
         "",
-        "| algo | method | IQM ratio | 95 % CI | seeds | P(improvement) |",
-        "|---|---|---|---|---|---|",
+        "| algo | method | IQM ratio | 95 % CI | family-wise CI | seeds | P(improvement) | "
+        "return difference / range (95 % CI) |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     headline = rep.headline()
+    family = {f"{r.algo}/{r.method}": r for r in rep.familywise.itertuples()}
+    normalised = {f"{r.algo}/{r.method}": r for r in rep.normalised.itertuples()}
     # a method whose every ratio is below r_min has no IQM but still a P(improvement), which
     # compares mean returns: it is listed, not left out (a method that drives the returns
     # below r_min everywhere is the worst case, not a missing one)
@@ -111,19 +114,46 @@ def _headline(rep: ExperimentReport) -> list[str]:
         algo, method = key.split("/", 1)
         p = improvement.get(key)
         poi = "—" if p is None else f"{p.p:.2f} ({p.p_lo:.2f} – {p.p_hi:.2f})"
+        d = normalised.get(key)
+        diff = "—" if d is None else f"{d.d:+.3f} ({d.d_lo:+.3f} – {d.d_hi:+.3f})"
         h = headline.get(key)
         if h is None:
-            lines.append(f"| {algo} | {method} | undefined | — | 0 | {poi} |")
+            lines.append(f"| {algo} | {method} | undefined | — | — | 0 | {poi} | {diff} |")
         else:
+            f = family.get(key)
+            adjusted = "—" if f is None else (
+                f"{fmt_ratio(f.adj_lo)} – {fmt_ratio(f.adj_hi)}"
+                + (" *" if f.holm_excludes_1 else "")
+            )  # fmt: skip
             lines.append(
                 f"| {algo} | {method} | {fmt_ratio(h['iqm'])} | {fmt_ratio(h['ci_lo'])} – "
-                f"{fmt_ratio(h['ci_hi'])} | {h['n_seeds']} | {poi} |"
+                f"{fmt_ratio(h['ci_hi'])} | {adjusted} | {h['n_seeds']} | {poi} | {diff} |"
             )
     lines += [
         "",
         "P(improvement): the share of seeds whose mean return calibration improves, averaged "
         "over the shift grid (ties count half), with its bootstrap CI.",
     ]
+    if family:
+        m = len(family)
+        level = rep.spec.report.level
+        lines += [
+            "",
+            f"Family-wise CI: this table makes {m} comparison{'s' if m > 1 else ''} (every "
+            f"row with a headline); each headline's percentile bootstrap interval at the "
+            f"Bonferroni level 1 - {1 - level:g} / {m}; `*`: Holm's step-down over the {m} "
+            f"finds the headline different from 1 at family-wise level {1 - level:g} "
+            "(docs/semantics.md#family-wise-intervals).",
+        ]
+    if normalised:
+        lo, hi = rep.spec.return_range() or (np.nan, np.nan)
+        lines += [
+            "",
+            "Return difference / range: (mu_cal - mu_uncal) / (r_hi - r_lo) per seed and shift "
+            f"value, with the env's return range [{lo:g}, {hi:g}] "
+            "(docs/semantics.md#return-range); IQM over seeds, mean over the shift grid, "
+            "bootstrap CI. Defined near r_min, where the ratio is not; 0: no change.",
+        ]
     if undefined:
         lines += [
             "",

@@ -108,7 +108,13 @@ def test_a_method_below_r_min_everywhere_is_listed_as_undefined_not_left_out() -
     it loses everywhere) and a line naming it (LunarLander's tree: returns -136 to -3495)."""
     import pandas as pd
 
-    from service.report.data import ExperimentReport, improvement_frame, summary_frame
+    from service.report.data import (
+        ExperimentReport,
+        familywise_frame,
+        improvement_frame,
+        normalised_frame,
+        summary_frame,
+    )
 
     spec = parse_spec(TINY_SPEC)
     rows = []
@@ -126,11 +132,90 @@ def test_a_method_below_r_min_everywhere_is_listed_as_undefined_not_left_out() -
                            summary=summary_frame(ratios, spec),
                            agents=pd.DataFrame(columns=["seed", "algo", "kept", "environment"]),
                            evaluations=pd.DataFrame(),
-                           improvement=improvement_frame(ratios, 2000, 0.95, 0), coverage={})  # fmt: skip
+                           improvement=improvement_frame(ratios, 2000, 0.95, 0), coverage={},
+                           familywise=familywise_frame(ratios, 2000, 0.95, 0),
+                           normalised=normalised_frame(ratios, spec.return_range(), 2000, 0.95,
+                                                       0))  # fmt: skip
     assert set(rep.headline()) == {"dqn/cc-disc"}
     text = markdown(rep, [])
     (tree_row,) = [line for line in text.splitlines() if line.startswith("| dqn | cc-tree |")]
-    assert tree_row == "| dqn | cc-tree | undefined | — | 0 | 0.00 (0.00 – 0.00) |"
+    # no ratio, but a return difference: 6 return units below the uncalibrated, of 500
+    assert tree_row == (
+        "| dqn | cc-tree | undefined | — | — | 0 | 0.00 (0.00 – 0.00) | -0.012 (-0.012 – -0.012) |"
+    )
+    # a family of one: the family-wise interval is the CI itself
+    assert "this table makes 1 comparison (every row with a headline)" in text
     assert "undefined: every ratio of `dqn/cc-tree` has a mean return at or below r_min = 0" in text
     assert any(line.startswith("| dqn | cc-disc | ") and "undefined" not in line
                for line in text.splitlines())  # fmt: skip
+
+
+def test_the_headline_table_has_family_wise_intervals_and_the_normalised_difference() -> None:
+    """Three methods on the same 8 seeds: the family-wise column is each headline's bootstrap
+    CI at the Bonferroni level 1 - 0.05 / 3 (the report's resamples), starred where Holm's
+    step-down over the three excludes 1; the return difference over the env's range [0, 500]
+    is the IQM over seeds of (mu_c - mu_u) / 500 per shift value, averaged over the grid."""
+    import numpy as np
+    import pandas as pd
+    import scipy.stats as ss
+
+    from ccalib.stats import bootstrap_ci
+    from service.report.data import (
+        ExperimentReport,
+        familywise_frame,
+        improvement_frame,
+        normalised_frame,
+        summary_frame,
+    )
+
+    spec = parse_spec(TINY_SPEC)
+    rng = np.random.default_rng(0)
+    mu_u = rng.uniform(100, 300, size=(8, 3))
+    gains = {"big": 1.8, "small": 1.02, "none": 1.0}
+    rows = []
+    for method, gain in gains.items():
+        noise = rng.uniform(0.97, 1.03, size=mu_u.shape) if method != "none" else 1.0
+        mu_c = mu_u * gain * noise  # "none": the uncalibrated policy itself
+        for seed in range(8):
+            for j in range(3):
+                c, u = float(mu_c[seed, j]), float(mu_u[seed, j])
+                rows.append({"env": spec.env, "algo": "dqn", "method": method, "seed": seed,
+                             "shift_param": "length", "shift_value": float(j),
+                             "mu_calibrated": c, "mu_uncalibrated": u, "r_min": 0.0,
+                             "ratio": c / u, "below_r_min": False})  # fmt: skip
+    ratios = pd.DataFrame(rows)
+    reps = 3000
+    family = familywise_frame(ratios, reps, 0.95, 0)
+    assert family["family"].tolist() == [3, 3, 3]
+    for r in family.itertuples():
+        one = ratios[ratios["method"] == r.method]
+        x = one.pivot(index="seed", columns="shift_value", values="ratio").to_numpy()
+        assert (r.adj_lo, r.adj_hi) == pytest.approx(
+            bootstrap_ci(x, None, reps=reps, level=1 - 0.05 / 3, seed=0)
+        )
+    holm = dict(zip(family["method"], family["holm_excludes_1"], strict=True))
+    assert holm["big"] and not holm["none"]
+    normalised = normalised_frame(ratios, spec.return_range(), reps, 0.95, 0)
+    for r in normalised.itertuples():
+        one = ratios[ratios["method"] == r.method]
+        d = ((one["mu_calibrated"] - one["mu_uncalibrated"]) / 500.0).to_numpy()
+        d = d.reshape(8, 3)  # rows are seed-major, shift value within seed
+        assert r.d == pytest.approx(np.mean([ss.trim_mean(d[:, j], 0.25) for j in range(3)]))
+        assert r.d_lo <= r.d <= r.d_hi
+    rep = ExperimentReport(name="tiny", spec=spec, ratios=ratios,
+                           summary=summary_frame(ratios, spec),
+                           agents=pd.DataFrame(columns=["seed", "algo", "kept", "environment"]),
+                           evaluations=pd.DataFrame(),
+                           improvement=improvement_frame(ratios, reps, 0.95, 0), coverage={},
+                           familywise=family, normalised=normalised)  # fmt: skip
+    text = markdown(rep, [])
+    header = [line for line in text.splitlines() if line.startswith("| algo | method |")][0]
+    assert header == ("| algo | method | IQM ratio | 95 % CI | family-wise CI | seeds | "
+                      "P(improvement) | return difference / range (95 % CI) |")  # fmt: skip
+    (big,) = [line for line in text.splitlines() if line.startswith("| dqn | big |")]
+    f = family.set_index("method").loc["big"]
+    n = normalised.set_index("method").loc["big"]
+    assert f"| {fmt_ratio(f.adj_lo)} – {fmt_ratio(f.adj_hi)} * |" in big
+    assert big.endswith(f"| {n.d:+.3f} ({n.d_lo:+.3f} – {n.d_hi:+.3f}) |")
+    assert "this table makes 3 comparisons" in text
+    assert "return range [0, 500]" in text

@@ -1,0 +1,107 @@
+"""``ccalib export`` and ``ccalib import``: experiments as a bundle that travels between
+results databases and machines (docs/store.md#bundles)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from service.cli.common import Db, Workspace_, exit_if_database_away, fail, open_workspace
+from service.cli.console import out
+
+
+def _mb(n: int) -> str:
+    return f"{n / 1e6:.2f} MB"
+
+
+def _size(path: Path) -> int:
+    if path.is_file():
+        return path.stat().st_size
+    return sum(p.stat().st_size for p in path.rglob("*") if p.is_file())
+
+
+def export(
+    experiments: Annotated[
+        list[str], typer.Argument(metavar="EXPERIMENT...", help="Experiment names")
+    ],
+    out_path: Annotated[
+        Path,
+        typer.Option("--out", help="The bundle: a new directory, or a .tar / .tar.gz file"),
+    ],
+    workspace: Workspace_ = None,
+    db: Db = None,
+) -> None:
+    """Write experiments (their jobs, results, agents as inference weights, calibrators) to a
+    bundle that `ccalib import` loads into any results database."""
+    import ccalib
+    from service.store.bundle import BundleError, write_bundle
+    from service.store.bundles import export_files
+
+    if out_path.exists():
+        raise fail(f"--out {out_path}: exists; give a new path", 2)
+    with exit_if_database_away(experiments[0]), open_workspace(workspace, db, None) as ws:
+        try:
+            got = export_files(ws.store(), ws.artefacts(), experiments, {
+                "ccalib_version": ccalib.__version__,
+                "semantics_version": ccalib.SEMANTICS_VERSION,
+            })  # fmt: skip
+        except BundleError as exc:
+            raise fail(f"error: {exc}; nothing written", 2) from None
+        except (FileNotFoundError, ValueError) as exc:  # an artefact the workspace lacks
+            raise fail(f"error: {ws.root}: {exc}; nothing written", 1) from None
+        manifest = write_bundle(out_path, got.manifest, got.files)
+    jobs = len(manifest["jobs"])
+    out.print(
+        f"exported {', '.join(sorted(experiments))}: {jobs} jobs, {len(manifest['files'])} files "
+        f"to {out_path} ({_mb(_size(out_path))})",
+        markup=False, highlight=False,
+    )  # fmt: skip
+    if got.agents:
+        out.print(
+            f"agents: {got.agents} as inference weights, {_mb(got.agent_bytes)} "
+            f"({_mb(got.source_agent_bytes)} in the workspace)",
+            markup=False, highlight=False,
+        )  # fmt: skip
+
+
+def import_(
+    bundle_path: Annotated[
+        Path, typer.Argument(metavar="BUNDLE", help="A bundle directory or archive")
+    ],
+    workspace: Workspace_ = None,
+    db: Db = None,
+) -> None:
+    """Load a bundle into a results database (SQLite or PostgreSQL) and its workspace: every
+    file's hash is checked first; jobs done there are left alone; any conflict refuses the
+    whole bundle (exit 2) with nothing written."""
+    from service.store.bundle import BundleError, read_bundle
+    from service.store.bundles import import_bundle
+
+    try:
+        bundle = read_bundle(bundle_path)
+    except BundleError as exc:
+        raise fail(f"error: {bundle_path}: {exc}; nothing written", 2) from None
+    with exit_if_database_away(str(bundle_path)), open_workspace(workspace, db, None) as ws:
+        try:
+            done = import_bundle(ws.store(), ws.artefacts(), bundle)
+        except BundleError as exc:
+            raise fail(f"error: {bundle_path}: {exc}; nothing written", 2) from None
+        shown = ws.db_shown
+    parts = [f"{len(done.experiments_new)} experiment(s) new"]
+    if done.experiments_known:
+        parts.append(f"{len(done.experiments_known)} known")
+    out.print(
+        f"imported {bundle_path} into {shown}: {', '.join(parts)}; jobs: {done.jobs_new} new, "
+        f"{done.jobs_filled} completed, {done.jobs_left} left as they were; "
+        f"{done.files} artefact files written",
+        markup=False, highlight=False,
+    )  # fmt: skip
+    names = sorted(done.experiments_new + done.experiments_known)
+    if names:
+        out.print(
+            "`ccalib resume NAME` (or `ccalib run` of its spec) runs only what is missing and "
+            f"logs the imported runs to MLflow: {', '.join(names)}",
+            markup=False, highlight=False,
+        )  # fmt: skip
