@@ -23,6 +23,7 @@ from ccalib.stats import (
     probability_of_improvement,
     simultaneous_ci,
     simultaneous_intervals,
+    simultaneous_percentile_intervals,
     summarise,
 )
 
@@ -60,6 +61,31 @@ def test_simultaneous_intervals_match_a_loop_over_replicates() -> None:
     got_theta, got_boot = family_replicates(x, reps=reps, seed=3)
     np.testing.assert_allclose(got_theta, theta, rtol=1e-12)
     np.testing.assert_allclose(got_boot, boot, rtol=1e-12)
+
+
+def test_simultaneous_percentile_intervals_match_a_scan_over_every_cut() -> None:
+    x = _family(m=5)
+    _, boot = family_replicates(x, reps=600, seed=8)
+    for level in (0.8, 0.95):
+        lo, hi, tail = simultaneous_percentile_intervals(boot, level)
+        # brute force: every j from 0 up, by loops over replicates and methods
+        cols = [sorted(boot[:, k]) for k in range(5)]
+        best = 0
+        for j in range(300):
+            inside = sum(all(cols[k][j] <= boot[r, k] <= cols[k][599 - j] for k in range(5))
+                         for r in range(600))  # fmt: skip
+            if inside / 600 >= level:
+                best = j
+        assert tail == best / 600
+        np.testing.assert_array_equal(lo, [cols[k][best] for k in range(5)])
+        np.testing.assert_array_equal(hi, [cols[k][599 - best] for k in range(5)])
+        # between the per-method percentile intervals and the Bonferroni ones
+        b_lo, b_hi = bonferroni_intervals(boot, level)
+        p_lo, p_hi = bonferroni_intervals(boot, level, m=1)
+        assert np.all(b_lo <= lo + 1e-12) and np.all(lo <= p_lo + 1e-12)
+        assert np.all(p_hi <= hi + 1e-12) and np.all(hi <= b_hi + 1e-12)
+    with pytest.warns(RuntimeWarning, match="dropped"):
+        simultaneous_percentile_intervals(np.vstack([boot, np.full(5, np.nan)]))
 
 
 def test_family_headlines_with_missing_ratios_are_the_reports_headlines() -> None:
@@ -193,7 +219,7 @@ def test_family_wise_intervals_cover_all_truths_where_per_method_ones_do_not() -
     rng = np.random.default_rng(2024)
     m, n, sims, reps = 6, 100, 250, 1_500
     truth = np.linspace(0.8, 1.3, m)
-    cover = {"simultaneous": 0, "absolute": 0, "bonferroni": 0, "per_method": 0}
+    cover = {"simultaneous": 0, "absolute": 0, "percentile": 0, "bonferroni": 0, "per_method": 0}
     for _ in range(sims):
         shared = rng.normal(0, 0.1, size=(n, 1))  # weakly dependent methods
         x = truth + shared + rng.normal(0, 0.3, size=(n, m))
@@ -201,13 +227,14 @@ def test_family_wise_intervals_cover_all_truths_where_per_method_ones_do_not() -
         for name, (lo, hi) in {
             "simultaneous": simultaneous_intervals(theta, boot, 0.95)[:2],
             "absolute": simultaneous_intervals(theta, boot, 0.95, scale="absolute")[:2],
+            "percentile": simultaneous_percentile_intervals(boot, 0.95)[:2],
             "bonferroni": bonferroni_intervals(boot, 0.95),
             "per_method": bonferroni_intervals(boot, 0.95, m=1),
         }.items():
             cover[name] += int(np.all((lo <= truth) & (truth <= hi)))
     rate = {k: v / sims for k, v in cover.items()}
     tolerance = 3 * np.sqrt(0.95 * 0.05 / sims)
-    for name in ("simultaneous", "absolute", "bonferroni"):
+    for name in ("simultaneous", "absolute", "percentile", "bonferroni"):
         assert rate[name] >= 0.95 - tolerance, rate
     assert rate["per_method"] < 0.85, rate
 

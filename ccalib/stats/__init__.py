@@ -47,6 +47,7 @@ from ccalib.stats.familywise import (
     holm,
     simultaneous_ci,
     simultaneous_intervals,
+    simultaneous_percentile_intervals,
 )
 from ccalib.stats.filters import any_policy_filter, flag_below_r_min, seed_filter
 from ccalib.stats.improvement_probability import (
@@ -91,6 +92,7 @@ __all__ = [
     "seed_filter",
     "simultaneous_ci",
     "simultaneous_intervals",
+    "simultaneous_percentile_intervals",
     "any_policy_filter",
     "summarise",
     "unpaired_headline",

@@ -10,7 +10,10 @@ often. Two adjustments, both from seed-bootstrap replicates of each method's sta
   deviation) gives ``theta_k -/+ c se_k``, intervals that cover all m truths together at level
   1 - alpha (the sup-t band of Montiel Olea & Plagborg-Moller 2019, J. Appl. Econometrics
   34(1); the max-T idea of Westfall & Young 1993, "Resampling-based multiple testing" §2.6,
-  and Romano & Wolf 2005, JASA 100(469)).
+  and Romano & Wolf 2005, JASA 100(469)); or, on the percentile scale, the common tail share
+  cut from every method's own bootstrap distribution such that all m replicates lie inside
+  together with probability 1 - alpha (Mandel & Betensky 2008), which keeps the skew of a
+  ratio's bootstrap distribution where a symmetric ``theta -/+ c se`` does not.
 - **Bonferroni / Holm**: each method's percentile interval at level ``1 - alpha / m``, and the
   decisions "the interval excludes 1" by Holm's step-down on the methods' bootstrap p-values
   (Holm 1979, Scand. J. Statist. 6(2)), which controls the family-wise error rate under any
@@ -156,6 +159,55 @@ def simultaneous_intervals(
         z = np.where(s > 0, dev / s, 0.0)
     c = float(np.quantile(z.max(axis=1), _level(level)))
     return t - c * s, t + c * s, c
+
+
+def simultaneous_percentile_intervals(
+    boot: object, level: float = 0.95
+) -> tuple[np.ndarray, np.ndarray, float]:
+    """Max-statistic simultaneous intervals on the percentile scale (Mandel & Betensky 2008,
+    Comput. Stat. Data Anal. 52(4)): each method's interval is ``[b_(j+1), b_(R-j)]``, the
+    order statistics of its own R replicates with ``j`` cut from each tail, and ``j`` is the
+    largest such that the share of replicates with every method inside its interval is at
+    least ``level``. The statistic is the max over methods of how far into a tail a replicate
+    lies (its rank depth), so the intervals follow a skewed bootstrap distribution as the
+    per-method percentile intervals do, and lie between those and the Bonferroni ones.
+    Replicates with a NaN are dropped, with a warning.
+
+    Args:
+        boot: (reps, m) bootstrap replicates, one resample per row shared by the family.
+        level: the simultaneous confidence level.
+
+    Returns:
+        ``(lo, hi, tail)``: (m,) bounds and ``tail = j / R``, the per-method tail share.
+    """
+    b = _boot(boot)
+    keep = ~np.isnan(b).any(axis=1)
+    if not keep.all():
+        warnings.warn(
+            f"{int((~keep).sum())} bootstrap resample(s) had an undefined statistic and were "
+            "dropped",
+            RuntimeWarning,
+            stacklevel=2,
+        )
+        b = b[keep]
+    reps = len(b)
+    if reps < 2:
+        raise ValueError("fewer than 2 bootstrap replicates have a defined statistic")
+    level = _level(level)
+    s = np.sort(b, axis=0)
+
+    def covered(j: int) -> float:
+        inside = (b >= s[j]) & (b <= s[reps - 1 - j])
+        return float(np.mean(inside.all(axis=1)))
+
+    lo_j, hi_j = 0, (reps - 1) // 2  # covered(0) == 1; the answer lies in [lo_j, hi_j]
+    while lo_j < hi_j:  # covered() falls as j grows: the largest j with covered(j) >= level
+        mid = (lo_j + hi_j + 1) // 2
+        if covered(mid) >= level:
+            lo_j = mid
+        else:
+            hi_j = mid - 1
+    return s[lo_j].copy(), s[reps - 1 - lo_j].copy(), lo_j / reps
 
 
 def simultaneous_ci(
