@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ccalib.calibration.base import AdaptiveCalibrator, Calibrator, QFunction
+from ccalib.calibration.base import AdaptiveCalibrator, Calibrator, QFunction, calibrated_actions
 from ccalib.envs import (
     EnvRef,
     EpisodeSim,
@@ -162,7 +162,7 @@ def greedy(q_fn: QFunction, calibrator: Calibrator | None = None) -> Policy:
     def policy(obs: np.ndarray) -> np.ndarray:
         q = np.asarray(q_fn(obs), dtype=np.float64)
         if calibrator is not None:
-            q = q - calibrator.offsets(obs)
+            return calibrated_actions(calibrator, q, obs)[0]
         return q.argmax(axis=1)
 
     return policy
@@ -296,9 +296,9 @@ def _run_paired(
             else:
                 if adaptive[p]:
                     off, fb = cal.online_offsets(online[p], obs[j], groups)  # type: ignore[attr-defined]
-                else:
-                    off, fb = cal.offsets_with_fallback(obs[j])
-                actions = (q - off).argmax(axis=1)
+                    actions = (q - off).argmax(axis=1)
+                else:  # the same actions and mask as (q - offsets).argmax, maybe fewer searches
+                    actions, fb = calibrated_actions(cal, q, obs[j])
             tallies[p].add(groups, actions != greedy_a, None if fb is None else np.asarray(fb))
             ids = sim.ids
             next_obs, rewards, terminated, truncated = sim.step(actions)

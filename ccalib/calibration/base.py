@@ -23,7 +23,14 @@ from ccalib.calibration.io import load_calibrator, save_calibrator
 from ccalib.calibration.scores import QFunction, calibration_scores
 from ccalib.calibration.transitions import Transitions
 
-__all__ = ["AdaptiveCalibrator", "BaseCalibrator", "Calibrator", "Param", "QFunction"]
+__all__ = [
+    "AdaptiveCalibrator",
+    "BaseCalibrator",
+    "Calibrator",
+    "Param",
+    "QFunction",
+    "calibrated_actions",
+]
 
 
 @runtime_checkable
@@ -77,6 +84,21 @@ class AdaptiveCalibrator(Calibrator, Protocol):
         ``groups`` (B,). Update rule: delta <- delta + eta_t (1[y < Q - delta] - alpha).
         """
         ...
+
+
+def calibrated_actions(
+    cal: Calibrator, q: np.ndarray, obs: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """The calibrated greedy policy's actions at (B, obs_dim) states ``obs`` with (B,
+    n_actions) Q-values ``q``: ((B,) argmax_a [Q(s, a) - delta(s, a)] in float64, first index
+    on ties; (B, n_actions) fallback mask). The calibrator's ``select_actions`` when it has
+    one (:meth:`BaseCalibrator.select_actions`), else its offsets."""
+    select = getattr(cal, "select_actions", None)
+    if select is not None:
+        actions, fb = select(q, obs)
+        return np.asarray(actions), np.asarray(fb)
+    off, fb = cal.offsets_with_fallback(obs)
+    return (np.asarray(q, dtype=np.float64) - off).argmax(axis=1), np.asarray(fb)
 
 
 class Param(NamedTuple):
@@ -210,6 +232,14 @@ class BaseCalibrator:
     def offsets(self, obs: np.ndarray) -> np.ndarray:
         """(B, obs_dim) -> (B, n_actions) corrections delta(s, a)."""
         return self.offsets_with_fallback(obs)[0]
+
+    def select_actions(self, q: np.ndarray, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(B, n_actions) Q-values and (B, obs_dim) states -> ((B,) int64 greedy actions
+        argmax_a [Q(s, a) - delta(s, a)] in float64, first index on ties; (B, n_actions) bool
+        fallback mask of :meth:`offsets_with_fallback`). A subclass may find the same actions
+        and mask without computing every offset (CC-NN)."""
+        off, fb = self.offsets_with_fallback(obs)
+        return (np.asarray(q, dtype=np.float64) - off).argmax(axis=1), fb
 
     def summary(self) -> dict[str, Any]:
         """Plain JSON-able description of the fitted calibrator."""

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 from typing import Any
 
+import numba
 import numpy as np
 
 from ccalib.calibration.base import BaseCalibrator
@@ -87,6 +88,100 @@ for the benchmarks and tests)."""
 def _neighbour_quantile(neighbour_scores: np.ndarray, rank: int) -> np.ndarray:
     """(B, k) scores -> (B,) their order statistic of 0-based ``rank``."""
     return np.partition(neighbour_scores, rank, axis=1)[:, rank]
+
+
+def _offset_bounds(
+    group_scores: list[np.ndarray], k: int, rank: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """(G,) lowest and (G,) highest calibrated offset of each index: the ``rank``-th smallest
+    of any k of an index's n scores lies between the ``rank``-th smallest and the
+    ``(n - k + rank)``-th smallest of all n (0-based). NaN for an index too small to search."""
+    lo = np.full(len(group_scores), np.nan)
+    hi = np.full(len(group_scores), np.nan)
+    for g, scores in enumerate(group_scores):
+        n = scores.size
+        if n >= k + 1:
+            ordered = np.sort(scores)
+            lo[g], hi[g] = ordered[rank], ordered[n - k + rank]
+    return lo, hi
+
+
+PRUNE_MAX_SEARCHED = 0.7
+"""The largest share of a batch's calibrated look-ups (those within the cut-off)
+:meth:`CCNN.select_actions` may still have to search for the next batch to be pruned as
+well: a count costs about a fifth of a search within the cut-off and as much as one beyond it
+(benchmarks/results/calibration.md)."""
+PRUNE_PAUSE = 7
+"""Batches :meth:`CCNN.select_actions` searches in full after one that saved too little."""
+
+
+@numba.njit(cache=True, nogil=True)
+def _decide(
+    q: np.ndarray,
+    far: np.ndarray,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    fallback: float,
+    actions: np.ndarray,
+    reach: np.ndarray,
+) -> int:  # pragma: no cover - compiled
+    """Per state i, Q - delta of action a lies in [q - hi, q - lo] (``lo``, ``hi``: (A,)
+    offset bounds), or is q - ``fallback`` where ``far[i, a]``. Decided, ``actions[i]`` is the
+    first action with the largest lower end when that end is above every other action's upper
+    end; else ``reach[i]`` marks the actions whose upper end reaches the largest lower end
+    (every action when a Q-value is NaN). Returns the number of undecided states."""
+    b, n = q.shape
+    lower = np.empty(n)
+    upper = np.empty(n)
+    undecided = 0
+    for i in range(b):
+        nan = False
+        for a in range(n):
+            if far[i, a]:
+                lower[a] = q[i, a] - fallback
+                upper[a] = lower[a]
+            else:
+                lower[a] = q[i, a] - hi[a]
+                upper[a] = q[i, a] - lo[a]
+            nan = nan or np.isnan(q[i, a])
+        best = 0
+        for a in range(1, n):
+            if lower[a] > lower[best]:
+                best = a
+        other = -np.inf
+        for a in range(n):
+            if a != best and upper[a] > other:
+                other = upper[a]
+        if not nan and lower[best] > other:
+            actions[i] = best
+            continue
+        undecided += 1
+        actions[i] = -1
+        for a in range(n):
+            reach[i, a] = nan or upper[a] >= lower[best]
+    return undecided
+
+
+@numba.njit(cache=True, nogil=True)
+def _finish(
+    q: np.ndarray, off: np.ndarray, reach: np.ndarray, actions: np.ndarray
+) -> None:  # pragma: no cover - compiled
+    """``actions[i]`` of each undecided state (-1): the first maximum of q - ``off`` over the
+    actions ``reach`` marks (the first NaN, as numpy's argmax), the others being below it."""
+    for i in range(q.shape[0]):
+        if actions[i] >= 0:
+            continue
+        best, top = -1, -np.inf
+        for a in range(q.shape[1]):
+            if not reach[i, a]:
+                continue
+            v = q[i, a] - off[i, a]
+            if np.isnan(v):
+                best = a
+                break
+            if best < 0 or v > top:
+                best, top = a, v
+        actions[i] = best
 
 
 class CCNN(BaseCalibrator):
@@ -247,6 +342,9 @@ class CCNN(BaseCalibrator):
                 f"k={self.k} needs at least k + 1 = {self.k + 1} points for some action, but "
                 f"no action has that many ({sizes}); lower k or collect more transitions"
             )
+        self._bounds = _offset_bounds(self._group_scores, self.k, self._rank)
+        self._prune_pause = 0  # batches select_actions searches in full before counting again
+        self._searched = 0  # states the last select_actions left to a search (all: in full)
         self.n_point_sets_ = int(sum(p.size for p in point_offsets))
         self.point_offsets_ = np.concatenate(point_offsets)
         if self.fallback == "max_score":  # ccnn.py#L163: fallback_value = scores.max()
@@ -313,6 +411,71 @@ class CCNN(BaseCalibrator):
                 out[~far, a] = _neighbour_quantile(scores, self._rank)
             mask[:, a] = far
         return out, mask
+
+    def select_actions(self, q: np.ndarray, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(B, n_actions) Q-values, (B, obs_dim) states -> ((B,) int64 argmax_a [Q(s, a) -
+        delta(s, a)] in float64, first index on ties; (B, n_actions) fallback mask): the
+        actions and mask of :meth:`offsets_with_fallback`, bit for bit, searching only where
+        the offsets can change the action (docs/semantics.md#cc-nn).
+
+        With the compiled tree every look-up's fallback flag is counted first
+        (:meth:`~ccalib.calibration.kdtree.StateTree.within`, which stops at k points within
+        the cut-off); a flagged look-up's offset is the fallback, another's lies between the
+        bounds of its index's scores (:func:`_offset_bounds`), so Q - delta of each action
+        lies in an interval (float rounding is monotone). A state whose best lower end is
+        above every other action's upper end is decided (:func:`_decide`); at the others
+        only the calibrated look-ups of the actions whose interval reaches the best lower
+        end are searched, the rest cannot be the first maximum (:func:`_finish`). When a batch
+        still searched more than :data:`PRUNE_MAX_SEARCHED` of its look-ups within the cut-off
+        (or had none), the next :data:`PRUNE_PAUSE` batches are searched in full, as
+        :meth:`offsets_with_fallback` searches (the counts would cost more than they save):
+        the same answers either way."""
+        self._check_fitted()
+        x = check_obs(obs, self.obs_dim)
+        qv = np.ascontiguousarray(q, dtype=np.float64)
+        if qv.shape != (x.shape[0], self.n_actions):
+            raise ValueError(f"q must have shape ({x.shape[0]}, {self.n_actions}), got {qv.shape}")
+        if abstains(self.fallback_auto_) or self._trees is None or not x.shape[0]:
+            return super().select_actions(qv, x)
+        if self._prune_pause > 0:
+            self._prune_pause -= 1
+            self._searched = x.shape[0]
+            return super().select_actions(qv, x)
+        z = (self._states(x) - self.mean_) / self.std_
+        b, n_actions = qv.shape
+        feats = [self._features(z, a) for a in range(n_actions)]
+        groups = [0 if self.action_as_feature else a for a in range(n_actions)]
+        far = np.ones((b, n_actions), dtype=bool)
+        for a, g in enumerate(groups):
+            tree = self._trees[g]
+            if tree is not None:
+                far[:, a] = tree.within(feats[a], self.k, self.cutoffs_[g])
+        lo, hi = (np.ascontiguousarray(v[groups]) for v in self._bounds)
+        actions = np.empty(b, dtype=np.int64)
+        reach = np.zeros((b, n_actions), dtype=bool)
+        undecided = _decide(qv, far, lo, hi, float(self.fallback_), actions, reach)
+        self._searched = undecided
+        search = reach & ~far
+        calibrated = b * n_actions - int(far.sum())
+        if not calibrated or search.sum() > PRUNE_MAX_SEARCHED * calibrated:
+            self._prune_pause = PRUNE_PAUSE
+        if not undecided:
+            return actions, far
+        off = np.full((b, n_actions), float(self.fallback_))
+        for a, g in enumerate(groups):
+            todo = np.flatnonzero(search[:, a])
+            tree = self._trees[g]
+            if todo.size and tree is not None:
+                off[todo, a] = tree.offsets(
+                    feats[a][todo],
+                    self.k,
+                    self._rank,
+                    self.cutoffs_[g],
+                    self.fallback_,
+                    kernel=self._tree_kernel,
+                )[0]
+        _finish(qv, off, reach, actions)
+        return actions, far
 
     # ------------------------------------------------------------------ reporting and files
     def summary(self) -> dict[str, Any]:

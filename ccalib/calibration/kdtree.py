@@ -146,6 +146,25 @@ class StateTree:
         )  # fmt: skip
         return out, far
 
+    def within(self, queries: np.ndarray, k: int, radius: float) -> np.ndarray:
+        """(B, d) queries -> (B,) bool: whether each look-up falls back, the ``far`` flags of
+        :meth:`offsets` (fewer than k points within ``radius``), without finding the k nearest.
+
+        A count: boxes wholly beyond cKDTree's bound are skipped, boxes wholly within the
+        radius (their farthest corner inside it by a relative margin of 1e-9) add their size,
+        the rest are opened down to single points tested as :meth:`offsets` tests its k-th,
+        and a look-up stops at k points."""
+        q = np.ascontiguousarray(queries, dtype=np.float64)
+        far = np.ones(q.shape[0], dtype=np.bool_)
+        if self.n < k or not q.shape[0]:
+            return far
+        bound = inclusive_bound(radius)
+        _count_far(
+            self.points, self.starts, self.stops, self.children, self.lows, self.highs, q,
+            int(k), float(radius), bound * bound, self.stack_size, far, _MARGIN,
+        )  # fmt: skip
+        return far
+
 
 @numba.njit(cache=True, nogil=True, inline="always")
 def _sqdist(q: np.ndarray, points: np.ndarray, i: int) -> float:  # pragma: no cover - compiled
@@ -425,4 +444,78 @@ def _select_offsets(
             for j in range(k):
                 chosen[j] = scores[near_i[j]]
             out[qi] = _order_stat(chosen, k, rank)
+            far[qi] = False
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _box_far_sq(
+    q: np.ndarray, lows: np.ndarray, highs: np.ndarray, node: int
+) -> float:  # pragma: no cover - compiled
+    """Squared distance from ``q`` to the farthest corner of ``node``'s box."""
+    s = 0.0
+    for j in range(q.shape[0]):
+        v = max(abs(q[j] - lows[node, j]), abs(highs[node, j] - q[j]))
+        s += v * v
+    return s
+
+
+@numba.njit(cache=True, nogil=True)
+def _count_far(
+    points: np.ndarray,
+    starts: np.ndarray,
+    stops: np.ndarray,
+    children: np.ndarray,
+    lows: np.ndarray,
+    highs: np.ndarray,
+    queries: np.ndarray,
+    k: int,
+    radius: float,
+    bound_sq: float,
+    stack_size: int,
+    far: np.ndarray,
+    margin: float,
+) -> None:  # pragma: no cover - compiled
+    """``far[qi]`` cleared where at least k points lie within ``radius`` of query ``qi``: a
+    point counts when its squared distance (summed as :func:`_sqdist` sums it) is below
+    ``bound_sq`` and its root does not exceed ``radius``, the test of the search kernels'
+    k-th (a set of k such points exists exactly when their k-th nearest passes it)."""
+    stack = np.empty(stack_size, dtype=np.int64)
+    stack_sq = np.empty(stack_size)
+    d = queries.shape[1]
+    q = np.empty(d)
+    inside_sq = radius * radius * (1.0 - margin)  # a box's farthest corner within: all count
+    skip_sq = bound_sq * (1.0 + margin)  # a box's nearest point beyond: none counts
+    for qi in range(queries.shape[0]):
+        for j in range(d):
+            q[j] = queries[qi, j]
+        count = 0
+        stack[0] = 0
+        stack_sq[0] = 0.0
+        top = 1
+        while top > 0 and count < k:
+            top -= 1
+            if stack_sq[top] > skip_sq:
+                continue
+            node = stack[top]
+            whole = _box_far_sq(q, lows, highs, node) * (1.0 + margin)
+            if whole <= inside_sq and whole < bound_sq:
+                count += stops[node] - starts[node]
+                continue
+            left = children[node, 0]
+            if left >= 0:  # the nearer child is opened first
+                right = children[node, 1]
+                near_l = _box_sq_flat(q, lows, highs, left)
+                near_r = _box_sq_flat(q, lows, highs, right)
+                if near_l <= near_r:
+                    stack[top], stack_sq[top] = right, near_r
+                    stack[top + 1], stack_sq[top + 1] = left, near_l
+                else:
+                    stack[top], stack_sq[top] = left, near_l
+                    stack[top + 1], stack_sq[top + 1] = right, near_r
+                top += 2
+                continue
+            for i in range(starts[node], stops[node]):
+                s = _sqdist(q, points, i)
+                count += s < bound_sq and math.sqrt(s) <= radius
+        if count >= k:
             far[qi] = False
