@@ -8,8 +8,16 @@ from typing import Annotated
 
 import typer
 
-from service.cli.common import Db, Workspace_, exit_if_database_away, fail, open_workspace
-from service.cli.console import out
+from service.cli.common import (
+    Db,
+    Mlflow,
+    Workspace_,
+    exit_if_database_away,
+    exit_if_refused,
+    fail,
+    open_workspace,
+)
+from service.cli.console import err, out
 
 
 def _mb(n: int) -> str:
@@ -72,10 +80,14 @@ def import_(
     ],
     workspace: Workspace_ = None,
     db: Db = None,
+    mlflow: Mlflow = None,
+    track: Annotated[
+        bool, typer.Option(help="Log the imported jobs to MLflow (else the next run does)")
+    ] = True,
 ) -> None:
     """Load a bundle into a results database (SQLite or PostgreSQL) and its workspace: every
     file's hash is checked first; jobs done there are left alone; any conflict refuses the
-    whole bundle (exit 2) with nothing written."""
+    whole bundle (exit 2) with nothing written. The imported jobs are then logged to MLflow."""
     from service.store.bundle import BundleError, read_bundle
     from service.store.bundles import import_bundle
 
@@ -83,25 +95,57 @@ def import_(
         bundle = read_bundle(bundle_path)
     except BundleError as exc:
         raise fail(f"error: {bundle_path}: {exc}; nothing written", 2) from None
-    with exit_if_database_away(str(bundle_path)), open_workspace(workspace, db, None) as ws:
+    with (
+        exit_if_database_away(str(bundle_path)),
+        open_workspace(workspace, db, mlflow) as ws,
+        exit_if_refused(),
+    ):
+        if track:  # a tracking server's credentials, before anything is written
+            from service.tracking.access import check_access
+
+            check_access(ws.mlflow_uri)
         try:
             done = import_bundle(ws.store(), ws.artefacts(), bundle)
         except BundleError as exc:
             raise fail(f"error: {bundle_path}: {exc}; nothing written", 2) from None
-        shown = ws.db_shown
-    parts = [f"{len(done.experiments_new)} experiment(s) new"]
-    if done.experiments_known:
-        parts.append(f"{len(done.experiments_known)} known")
-    out.print(
-        f"imported {bundle_path} into {shown}: {', '.join(parts)}; jobs: {done.jobs_new} new, "
-        f"{done.jobs_filled} completed, {done.jobs_left} left as they were; "
-        f"{done.files} artefact files written",
-        markup=False, highlight=False,
-    )  # fmt: skip
-    names = sorted(done.experiments_new + done.experiments_known)
-    if names:
+        parts = [f"{len(done.experiments_new)} experiment(s) new"]
+        if done.experiments_known:
+            parts.append(f"{len(done.experiments_known)} known")
         out.print(
-            "`ccalib resume NAME` (or `ccalib run` of its spec) runs only what is missing and "
-            f"logs the imported runs to MLflow: {', '.join(names)}",
+            f"imported {bundle_path} into {ws.db_shown}: {', '.join(parts)}; jobs: "
+            f"{done.jobs_new} new, {done.jobs_filled} completed, {done.jobs_left} left as they "
+            f"were; {done.files} artefact files written",
             markup=False, highlight=False,
         )  # fmt: skip
+        names = sorted(done.experiments_new + done.experiments_known)
+        if track and names:
+            _track(ws, names)
+
+
+def _track(ws, names: list[str]) -> None:  # noqa: ANN001
+    """Log every done job of experiments ``names`` that MLflow does not hold yet, parents
+    first (what a run's catch-up does); a spec this ccalib cannot read is left to the next
+    `ccalib resume`, with a warning."""
+    from service.cli.logs import routed_output
+    from service.spec.experiment import ExperimentSpec
+    from service.store.database import DONE
+    from service.tracking.access import refusals_as_errors
+
+    store = ws.store()
+    logged = 0
+    order = {"train": 0, "calibrate": 1, "evaluate": 2}  # parents first
+    with routed_output(ws.logs, (out, err)), refusals_as_errors(ws.mlflow_uri):
+        tracker = ws.tracker()
+        for name in names:
+            exp = store.experiment(name)
+            try:
+                spec = ExperimentSpec.model_validate(exp.spec)
+            except Exception as exc:  # noqa: BLE001 — the rows are in; MLflow can wait
+                err.print(f"warning: {name}: not logged to MLflow ({type(exc).__name__}); "
+                          f"`ccalib resume {name}` logs it", markup=False)  # fmt: skip
+                continue
+            done = [j for j in store.jobs(exp.id) if j.status == DONE]
+            for job in sorted(done, key=lambda j: (order[j.kind], j.key)):
+                logged += tracker.log_job(exp.id, spec, job.key) is not None
+    out.print(f"MLflow: {logged} runs logged to {ws.mlflow_shown} (browse: ccalib ui)",
+              markup=False, highlight=False)  # fmt: skip

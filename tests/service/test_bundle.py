@@ -79,6 +79,18 @@ def _round_trip(
     result = _cli("import", exported, "-w", ws, "--db", db_url)
     assert result.exit_code == 0, result.output
     assert "12 new, 0 completed, 0 left as they were" in result.output
+    assert "MLflow: 12 runs logged" in result.output
+    from mlflow.tracking import MlflowClient
+
+    client = MlflowClient(Workspace.resolve(ws, db=db_url).mlflow_uri)
+    exp = client.get_experiment_by_name("tiny")  # the UI shows the imported experiment
+    runs = client.search_runs([exp.experiment_id])
+    assert sorted(r.data.tags["ccalib.kind"] for r in runs) == sorted(
+        ["train"] * 2 + ["calibrate"] * 4 + ["evaluate"] * 6
+    )
+    parents = {r.info.run_id for r in runs if r.data.tags["ccalib.kind"] == "train"}
+    assert all(r.data.tags["mlflow.parentRunId"] in parents
+               for r in runs if r.data.tags["ccalib.kind"] == "calibrate")  # fmt: skip
     again = tmp_path / "again.bundle"
     result = _cli("export", "tiny", "--out", again, "-w", ws, "--db", db_url)
     assert result.exit_code == 0, result.output
@@ -92,6 +104,7 @@ def _round_trip(
     result = _cli("import", exported, "-w", ws, "--db", db_url)
     assert result.exit_code == 0, result.output
     assert "0 new, 0 completed, 12 left as they were; 0 artefact files" in result.output
+    assert "MLflow: 0 runs logged" in result.output
     # and the spec runs no job: every one is done, its artefacts are there
     spec = tmp_path / "tiny.yaml"
     spec.write_text(yaml.safe_dump(TINY_SPEC))
@@ -107,15 +120,8 @@ def _round_trip(
         ours = build_report(mine.store(), "tiny", mine.artefacts())
         pd.testing.assert_frame_equal(ours.summary, theirs.summary)
         pd.testing.assert_frame_equal(ours.ratios, theirs.ratios)
-        # the run logged the imported jobs to MLflow: the UI shows the experiment
-        from mlflow.tracking import MlflowClient
-
-        client = MlflowClient(mine.mlflow_uri)
-        exp = client.get_experiment_by_name("tiny")
-        kinds = [r.data.tags.get("ccalib.kind") for r in client.search_runs([exp.experiment_id])]
-        assert sorted(k for k in kinds if k != "report") == sorted(
-            ["train"] * 2 + ["calibrate"] * 4 + ["evaluate"] * 6
-        )
+    kinds = [r.data.tags.get("ccalib.kind") for r in client.search_runs([exp.experiment_id])]
+    assert sorted(kinds).count("train") == 2  # the run logged no job twice
 
 
 @pytest.mark.postgres
@@ -141,7 +147,7 @@ def test_an_archive_holds_the_same_files(exported: Path, tmp_path: Path, tiny_ru
     with tarfile.open(tgz) as tar:
         inside = {m.name: tar.extractfile(m).read() for m in tar if m.isfile()}  # type: ignore[union-attr]
     assert inside == _files(exported)
-    result = _cli("import", tgz, "-w", tmp_path / "ws")
+    result = _cli("import", tgz, "-w", tmp_path / "ws", "--no-track")
     assert result.exit_code == 0, result.output
     assert "12 new" in result.output
 
@@ -238,7 +244,7 @@ def test_a_corrupt_bundle_is_refused_naming_the_item(
 
 def test_a_conflict_is_refused_with_nothing_written(exported: Path, tmp_path: Path) -> None:
     ws = tmp_path / "ws"
-    assert _cli("import", exported, "-w", ws).exit_code == 0
+    assert _cli("import", exported, "-w", ws, "--no-track").exit_code == 0
     with Workspace.resolve(ws) as w, w.store().session() as s:
         key = s.scalars(select(Evaluation.job_key).order_by(Evaluation.job_key)).first()
         s.execute(update(Evaluation).where(Evaluation.job_key == key).values(mean_return=-1.0))
@@ -263,7 +269,7 @@ def test_a_conflict_is_refused_with_nothing_written(exported: Path, tmp_path: Pa
     (spec_changed / "experiments.json").write_text(json.dumps(exps))
     _rehash(spec_changed, "experiments.json")
     fresh = tmp_path / "ws2"
-    assert _cli("import", exported, "-w", fresh).exit_code == 0
+    assert _cli("import", exported, "-w", fresh, "--no-track").exit_code == 0
     result = _cli("import", spec_changed, "-w", fresh)
     assert result.exit_code == 2 and "experiment tiny" in result.output, result.output
 
