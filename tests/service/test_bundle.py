@@ -293,3 +293,28 @@ def test_export_of_an_unknown_experiment_exits_2(tiny_run: dict[str, Any], tmp_p
     result = _cli("export", "tiny", "nope", "--out", out, "-w", tiny_run["workspace"].root)
     assert result.exit_code == 2 and "nope" in result.output, result.output
     assert not out.exists()
+
+
+def test_a_known_job_that_is_not_done_takes_the_bundles_result(
+    exported: Path, tmp_path: Path
+) -> None:
+    ws = tmp_path / "ws"
+    assert _cli("import", exported, "-w", ws, "--no-track").exit_code == 0
+    with Workspace.resolve(ws) as w, w.store().session() as s:
+        key = s.scalars(select(Evaluation.job_key).order_by(Evaluation.job_key)).first()
+        rows = len(list(s.scalars(select(Evaluation).where(Evaluation.job_key == key))))
+        s.execute(Evaluation.__table__.delete().where(Evaluation.job_key == key))
+        s.execute(update(Job).where(Job.key == key).values(status="pending"))
+    (ws / "artifacts" / "returns" / f"{key}.npz").unlink()  # as a driver killed mid-job left it
+    result = _cli("import", exported, "-w", ws, "--no-track")
+    assert result.exit_code == 0, result.output
+    assert "0 new, 1 completed, 11 left as they were; 1 artefact files" in result.output
+    with Workspace.resolve(ws) as w, w.store().session() as s:
+        assert s.get(Job, key).status == "done"
+        assert len(list(s.scalars(select(Evaluation).where(Evaluation.job_key == key)))) == rows
+    assert (ws / "artifacts" / "returns" / f"{key}.npz").exists()
+    # a job another driver is running is not taken from it
+    with Workspace.resolve(ws) as w, w.store().session() as s:
+        s.execute(update(Job).where(Job.key == key).values(status="running", lease_owner="h:1"))
+    result = _cli("import", exported, "-w", ws, "--no-track")
+    assert result.exit_code == 2 and f"job {key}" in result.output and "running" in result.output
