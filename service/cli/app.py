@@ -132,7 +132,25 @@ def _run_each(specs, ws, store, tracker, log: Path, progress: bool) -> int:  # n
         for line in closing_lines(summary, ws, folder / "report.md", log):
             out.print(line, markup=False, highlight=False)
         code = max(code, 0 if summary.ok else 1)
+    deduplicate_workspace(ws)
     return code
+
+
+def deduplicate_workspace(ws) -> None:  # noqa: ANN001
+    """Store each artefact of the workspace once (:mod:`service.store.dedupe`); a file
+    system that refuses is logged to the run's log file, never fatal."""
+    import logging
+
+    from service.store.dedupe import deduplicate
+
+    try:
+        done = deduplicate(ws.root)
+    except OSError as exc:
+        logging.getLogger("ccalib.workspace").warning("artefacts not de-duplicated: %s", exc)
+        return
+    logging.getLogger("ccalib.workspace").info(
+        "artefacts: %d bytes stored, %d before de-duplication", done.after, done.before
+    )
 
 
 def _write_report(ws, rep, reports_dir: Path) -> Path:  # noqa: ANN001

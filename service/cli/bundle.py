@@ -120,6 +120,11 @@ def import_(
         names = sorted(done.experiments_new + done.experiments_known)
         if track and names:
             _track(ws, names)
+        from service.store.dedupe import deduplicate
+
+        linked = deduplicate(ws.root)
+        out.print(f"workspace: artefacts {_mb(linked.after)} stored once by content "
+                  f"({_mb(linked.before)} before)", markup=False, highlight=False)  # fmt: skip
 
 
 def _track(ws, names: list[str]) -> None:  # noqa: ANN001

@@ -89,6 +89,12 @@ def _round_trip(
         ["train"] * 2 + ["calibrate"] * 4 + ["evaluate"] * 6
     )
     parents = {r.info.run_id for r in runs if r.data.tags["ccalib.kind"] == "train"}
+    # each artefact stored once: the agent zip, its MLflow model and its policies' copies
+    agent = next(iter((ws / "artifacts" / "models").glob("*.zip")))
+    copies = [p for p in (ws / "mlartifacts").rglob(agent.name)]
+    assert len(copies) == 3  # the train run's model, the two calibrated policies
+    assert {p.stat().st_ino for p in copies} == {agent.stat().st_ino}
+    assert "stored once by content" in result.output
     assert all(r.data.tags["mlflow.parentRunId"] in parents
                for r in runs if r.data.tags["ccalib.kind"] == "calibrate")  # fmt: skip
     again = tmp_path / "again.bundle"
