@@ -17,6 +17,7 @@ from __future__ import annotations
 import copy
 import os
 import platform
+import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -27,7 +28,7 @@ import torch
 
 from benchmarks.report import main_one_thread, publish
 from ccalib.calibration import CCNN, CCDisc, Transitions
-from ccalib.calibration.ccnn import EMBEDDING_INDEX
+from ccalib.calibration.ccnn import EMBEDDING_INDEX, PRUNE_MAX_SEARCHED, PRUNE_PAUSE
 from ccalib.calibration.knn import DEFAULT_INDEX, INDEXES
 
 ENVS = {  # env id -> (obs_dim, n_actions), checked against the env below
@@ -258,6 +259,157 @@ def kernel_report() -> None:
     publish(text, RESULTS)
 
 
+def full_search(nn: CCNN) -> CCNN:
+    """The fitted ``nn`` selecting actions from every offset, searched (today's batched search
+    with the select kernel, then the argmax): ``select_actions`` never prunes."""
+    ref = copy.copy(nn)
+    ref._prune_pause = sys.maxsize
+    return ref
+
+
+def pruned_workloads(
+    env_ids: tuple[str, ...], k: int
+) -> list[tuple[str, str, float, Callable, CCNN, np.ndarray]]:
+    """(env, data, shift value, Q-function, CC-NN, (250, obs_dim) states) per env and value:
+    the trained benchmark agent (``benchmarks.agents``, where it is cached) calibrated on
+    10,000 of its own nominal transitions, with the states it visits at the nominal value and
+    both ends of the thesis grid; else 10,000 random-policy transitions, a random [256, 256]
+    Q-network and states near the data (as the kernel section)."""
+    from benchmarks.agents import cache_path, trained_agent
+    from ccalib.agents import resolve_hparams
+    from ccalib.calibration import collect_transitions
+    from ccalib.envs import SHIFTS, thesis_grid
+    from ccalib.fit import fit_calibrator
+
+    out = []
+    for env_id in env_ids:
+        steps = resolve_hparams(env_id, "dqn", "thesis")["total_timesteps"]
+        cal = CCNN(alpha=0.1, k=k, max_distance_quantile=0.9)
+        if cache_path(env_id, steps).exists():
+            agent = trained_agent(env_id)
+            q_fn = agent.q_fn()
+            fit_calibrator(
+                cal, agent, env_id, n_transitions=10_000, seed=0, gamma=agent.model.gamma
+            )
+            grid, shift = thesis_grid(env_id), SHIFTS[env_id]
+            for value in (shift.nominal, float(grid[0]), float(grid[-1])):
+                obs = collect_transitions(q_fn, env_id, 250, seed=1, **{shift.param: value}).obs
+                out.append((env_id, "trained DQN", value, q_fn, cal, obs))
+            continue
+        d, a = ENVS[env_id]
+        t = random_policy_transitions(env_id, 10_000, seed=0)
+        q_fn = make_q(d, a, seed=0)
+        cal.fit(t, q_fn, 0.99)
+        rng = np.random.default_rng(1)
+        obs = t.obs[rng.integers(0, len(t), 250)] + 0.01 * rng.standard_normal((250, d)).astype(
+            np.float32
+        )
+        out.append((env_id, "random policy", float("nan"), q_fn, cal, obs))
+    return out
+
+
+PRUNED_HEADER = [
+    "| env | data | k | shift value | fallback | DQN µs | naive per-state µs | full search µs | "
+    "full / DQN | pruned µs | pruned / DQN | speed-up | states searched | same |",
+    "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+]
+
+
+def pruned_table(
+    ks: tuple[int, ...], reps: int, env_ids: tuple[str, ...] = tuple(ENVS)
+) -> list[str]:
+    """CC-NN's batched action selection at batch 250 (k in ``ks``), interleaved in one run: the
+    DQN forward + argmax; a search per state (today's kernel) + the argmax; today's batched
+    search of every offset + the argmax (:func:`full_search`); ``select_actions`` as the
+    evaluation runs it (pruned, paused after batches where pruning saved little). The
+    calibrator's times get the Q-values; states searched = the share of states the pruned
+    path leaves to a search (pruning on); same = identical actions and fallback masks."""
+    rows = list(PRUNED_HEADER)
+    for k in ks:
+        for env_id, label, value, q_fn, cal, obs in pruned_workloads(env_ids, k):
+            full = full_search(cal)
+            q = np.asarray(q_fn(obs), dtype=np.float64)
+            off, mask = cal.offsets_with_fallback(obs)
+            cal._prune_pause = 0
+            got, got_mask = cal.select_actions(q, obs)
+            searched = cal._searched / obs.shape[0]
+            cal._prune_pause = 0
+            same = np.array_equal(got, (q - off).argmax(axis=1)) and np.array_equal(got_mask, mask)
+            m = interleaved_medians(
+                {
+                    "dqn": lambda o=obs, f=q_fn: np.argmax(f(o), axis=1),
+                    "naive": lambda o=obs, c=full: per_state_offsets(c, o),
+                    "full": lambda o=obs, qq=q, c=full: c.select_actions(qq, o),
+                    "pruned": lambda o=obs, qq=q, c=cal: c.select_actions(qq, o),
+                },
+                reps,
+            )
+            shown = "—" if np.isnan(value) else f"{value:g}"
+            rows.append(
+                f"| {env_id} | {label} | {k} | {shown} | {mask.mean():.2f} | "
+                f"{m['dqn'] * 1e6:.0f} | {m['naive'] * 1e6:.0f} | {m['full'] * 1e6:.0f} | "
+                f"{100 * m['full'] / m['dqn']:+.0f} % | {m['pruned'] * 1e6:.0f} | "
+                f"{100 * m['pruned'] / m['dqn']:+.0f} % | {m['full'] / m['pruned']:.2f}× | "
+                f"{100 * searched:.0f} % | {'yes' if same else 'NO'} |"
+            )
+    return rows
+
+
+PRUNED_SECTION = "## CC-NN pruned action selection at batch 250 (k = 50 and 25)"
+
+
+def pruned_section(reps: int) -> str:
+    """The Markdown of the pruned-selection section."""
+    lines = [
+        PRUNED_SECTION,
+        "",
+        "`python -m benchmarks.bench_calibration` writes this section with the others; "
+        '`python -c "from benchmarks.bench_calibration import pruned_report; pruned_report()"` '
+        f"re-measures it alone. Thread-CPU medians of {reps} interleaved repetitions, load "
+        f"average at start {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores (absolute times "
+        "on a loaded machine are noisy; the times of a row are measured in the same run). Per "
+        "env the thesis-preset DQN (`benchmarks.agents`) calibrated on 10,000 of its own "
+        "nominal transitions (CC-NN alpha 0.1, cut-off quantile 0.9, state features, every "
+        "action), on the 250 states it visits at the nominal value and both ends of the "
+        'thesis grid ("data: trained DQN"); an env without a cached agent gets random-policy '
+        'data, a random [256, 256] Q-network and states near the data ("random policy"). '
+        "DQN = the Q-network forward + argmax. The other times are the calibrated selection "
+        "given the Q-values: naive = one search per state, then the argmax; full search = "
+        "today's batched search of every offset (select kernel), then the argmax; pruned = "
+        "`CCNN.select_actions` as the evaluation runs it (the fallback flags counted, the "
+        "search skipped where the offsets' bounds decide the action; after a batch that still "
+        f"searched more than {PRUNE_MAX_SEARCHED:.0%} of its calibrated look-ups the next "
+        f"{PRUNE_PAUSE} are searched in full). States searched = the share of states the "
+        "pruned path leaves to a search. Same = identical actions and fallback masks.",
+        "",
+        *pruned_table((50, 25), reps),
+    ]
+    return "\n".join(lines) + "\n"
+
+
+def _replace_section(text: str, title: str, section: str, before: str) -> str:
+    """``text`` with the section headed ``title`` replaced by ``section`` (or inserted before
+    the section headed ``before``, or appended)."""
+    if title in text:
+        head, _, rest = text.partition(title)
+        tail = rest[rest.find("\n## ") + 1 :] if "\n## " in rest else ""
+        return head + section + ("\n" + tail if tail else "")
+    head, _, rest = text.partition(before)
+    return head + section + "\n" + before + rest if rest else text + "\n" + section
+
+
+def pruned_report() -> None:
+    """Measure :func:`pruned_section` (one torch / BLAS thread) and put it into
+    ``benchmarks/results/calibration.md`` in place of its previous version."""
+    from threadpoolctl import threadpool_limits
+
+    torch.set_num_threads(1)
+    with threadpool_limits(limits=1):
+        section = pruned_section(15)
+    text = RESULTS.read_text() if RESULTS.exists() else ""
+    publish(_replace_section(text, PRUNED_SECTION, section, "## CC-NN index comparison"), RESULTS)
+
+
 def thesis_ccnn(**options) -> CCNN:
     """CC-NN with the thesis settings of the module docstring (alpha 0.1, k 50, cut-off 0.9)."""
     return CCNN(alpha=0.1, k=50, max_distance_quantile=0.9, **options)
@@ -449,6 +601,7 @@ def run(quick: bool) -> None:
     }
     lines += selection_table(data_default, (1, 250, 1000) if not quick else (1, 250), reps)
     lines += ["", *kernel_section(reps).splitlines()]
+    lines += ["", *pruned_section(max(5, reps // 4)).splitlines()]
     lines += ["", "## CC-NN index comparison (k = 50, all four actions)", ""]
     lines += index_table(data, max(5, reps // 3))
     lines += [

@@ -8,8 +8,9 @@ the DQN forward + argmax; CC-NN's offsets for every action through the compiled 
 (``ccalib.calibration.kdtree``, the default); through scipy's cKDTree, batched (the previous
 default, the same answers bit for bit); and naively, one cKDTree search per state. Then whole
 evaluation jobs (``evaluate_q_policies`` on the nominal value and the grid ends): uncalibrated,
-CC-NN through cKDTree, CC-NN compiled, checked to return identical returns, lengths and
-fallback fractions. Thread-CPU medians of interleaved repetitions.
+CC-NN through cKDTree, CC-NN compiled with every offset searched, CC-NN compiled with the
+pruned selection (the default), checked to return identical returns, lengths, action changes
+and fallback fractions. Thread-CPU medians of interleaved repetitions.
 
     .venv/bin/python -m benchmarks.bench_ccnn [--quick]
 """
@@ -23,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmarks.bench_calibration import ckdtree_path, interleaved_medians
+from benchmarks.bench_calibration import ckdtree_path, full_search, interleaved_medians
 from benchmarks.report import main_one_thread, publish
 from ccalib.calibration import CCNN, collect_transitions
 from ccalib.envs import SHIFTS, thesis_grid
@@ -80,28 +81,93 @@ def lookup_rows(env_id: str, agent, k: int, reps: int, quick: bool) -> list[str]
     return rows
 
 
-def job_row(env_id: str, agent, episodes: int) -> str:
+def job_row(env_id: str, agent, episodes: int, repeats: int = 3) -> str:
     q_fn = agent.q_fn()
     cal = CCNN(alpha=0.1, k=50, max_distance_quantile=0.9)
     fit_calibrator(cal, agent, env_id, n_transitions=10_000, seed=0, gamma=agent.model.gamma)
-    policies = {"plain": None, "ckdtree": ckdtree_path(cal), "compiled": cal}
-    seconds, results = {}, {}
-    for name, c in policies.items():
-        t0 = time.thread_time()
-        out = evaluate_q_policies(
-            q_fn, {name: c}, env_id, SHIFTS[env_id].param, shift_values(env_id), episodes, seed=0
-        )
-        seconds[name] = time.thread_time() - t0
-        results[name] = out[name]
-    a, b = results["ckdtree"], results["compiled"]
+    policies = {
+        "plain": None,
+        "ckdtree": ckdtree_path(cal),
+        "full": full_search(cal),
+        "pruned": cal,
+    }
+    times: dict[str, list[float]] = {name: [] for name in policies}
+    results = {}
+    for _ in range(repeats):  # interleaved
+        for name, c in policies.items():
+            t0 = time.thread_time()
+            out = evaluate_q_policies(
+                q_fn, {name: c}, env_id, SHIFTS[env_id].param, shift_values(env_id), episodes, 0
+            )
+            times[name].append(time.thread_time() - t0)
+            results[name] = out[name]
+    seconds = {name: float(np.median(v)) for name, v in times.items()}
+    fields = ("returns", "lengths", "action_change", "fallback")
     same = all(
-        np.array_equal(getattr(a, f), getattr(b, f)) for f in ("returns", "lengths", "fallback")
+        np.array_equal(getattr(results["ckdtree"], f), getattr(results[name], f))
+        for name in ("full", "pruned")
+        for f in fields
     )
+    plain = seconds["plain"]
     return (
-        f"| {env_id} | {3 * episodes} | {seconds['plain']:.1f} | {seconds['ckdtree']:.1f} | "
-        f"{seconds['ckdtree'] / seconds['plain']:.1f}× | {seconds['compiled']:.1f} | "
-        f"{seconds['compiled'] / seconds['plain']:.1f}× | {'yes' if same else 'NO'} |"
+        f"| {env_id} | {3 * episodes} | {plain:.2f} | {seconds['ckdtree']:.2f} | "
+        f"{seconds['ckdtree'] / plain:.2f}× | {seconds['full']:.2f} | "
+        f"{seconds['full'] / plain:.2f}× | {seconds['pruned']:.2f} | "
+        f"{seconds['pruned'] / plain:.2f}× | {seconds['full'] / seconds['pruned']:.2f}× | "
+        f"{'yes' if same else 'NO'} |"
     )
+
+
+JOBS_SECTION = "## Evaluation jobs"
+
+
+def jobs_section(agents: dict, episodes: int) -> list[str]:
+    """The Markdown lines of the evaluation-job section for ``agents`` (env id -> agent)."""
+    lines = [
+        JOBS_SECTION,
+        "",
+        f"`evaluate_q_policies` over the nominal value and both grid ends, {episodes} episodes "
+        "each, one policy per job: uncalibrated, CC-NN (k 50) through cKDTree, CC-NN compiled "
+        "with every offset searched (the select kernel, then the argmax), CC-NN compiled with "
+        "the pruned selection (`CCNN.select_actions`, the default). Thread-CPU seconds, median "
+        "of 3 interleaved runs each; ratios over the uncalibrated job; pruned speed-up = full "
+        "search over pruned; same = identical returns, lengths, action changes and fallback "
+        "fractions.",
+        "",
+        "| env | episodes | plain s | CC-NN cKDTree s | over plain | CC-NN full search s | "
+        "over plain | CC-NN pruned s | over plain | pruned speed-up | same |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for env_id, agent in agents.items():
+        lines.append(job_row(env_id, agent, episodes))
+    return lines
+
+
+def jobs_report(episodes: int = 25) -> None:
+    """Re-measure the evaluation-job section alone (the envs whose agent is cached) and put it
+    into ``benchmarks/results/ccnn.md`` in place of its previous version:
+    ``python -c "from benchmarks.bench_ccnn import jobs_report; jobs_report()"``."""
+    import torch
+    from threadpoolctl import threadpool_limits
+
+    from benchmarks.agents import cache_path, trained_agent
+    from ccalib.agents import resolve_hparams
+
+    cached = [
+        e
+        for e in ENV_IDS
+        if cache_path(e, resolve_hparams(e, "dqn", "thesis")["total_timesteps"]).exists()
+    ]
+    torch.set_num_threads(1)
+    with threadpool_limits(limits=1):
+        lines = jobs_section({e: trained_agent(e) for e in cached}, episodes)
+    lines[2] += (
+        f" Re-measured alone (load average at start {os.getloadavg()[0]:.1f} on "
+        f"{os.cpu_count()} cores; the other sections are from an earlier run)."
+    )
+    text = RESULTS.read_text() if RESULTS.exists() else ""
+    head = text.partition(JOBS_SECTION)[0]
+    publish(head + "\n".join(lines) + "\n", RESULTS)
 
 
 def main() -> None:
@@ -136,21 +202,7 @@ def run(quick: bool) -> None:
     for env_id, agent in agents.items():
         for k in (50,) if quick else (50, 25):
             lines += lookup_rows(env_id, agent, k, reps, quick)
-    lines += [
-        "",
-        "## Evaluation jobs",
-        "",
-        f"`evaluate_q_policies` over the nominal value and both grid ends, {episodes} episodes "
-        "each, one policy per job: uncalibrated, CC-NN (k 50) through cKDTree, CC-NN compiled. "
-        "Thread-CPU seconds of one run each; ratios over the uncalibrated job; same = identical "
-        "returns, lengths and fallback fractions.",
-        "",
-        "| env | episodes | plain s | CC-NN cKDTree s | over plain | CC-NN compiled s | "
-        "over plain | same |",
-        "|---|---|---|---|---|---|---|---|",
-    ]
-    for env_id, agent in agents.items():
-        lines.append(job_row(env_id, agent, episodes))
+    lines += ["", *jobs_section(agents, episodes)]
     publish("\n".join(lines) + "\n", RESULTS)
 
 

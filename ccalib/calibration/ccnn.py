@@ -123,24 +123,27 @@ def _decide(
     hi: np.ndarray,
     fallback: float,
     actions: np.ndarray,
-    reach: np.ndarray,
-) -> int:  # pragma: no cover - compiled
-    """Per state i, Q - delta of action a lies in [q - hi, q - lo] (``lo``, ``hi``: (A,)
-    offset bounds), or is q - ``fallback`` where ``far[i, a]``. Decided, ``actions[i]`` is the
-    first action with the largest lower end when that end is above every other action's upper
-    end; else ``reach[i]`` marks the actions whose upper end reaches the largest lower end
-    (every action when a Q-value is NaN). Returns the number of undecided states."""
+    search: np.ndarray,
+    counts: np.ndarray,
+) -> None:  # pragma: no cover - compiled
+    """Per state i (``q`` (B, A), ``far`` (A, B)), Q - delta of action a lies in [q - hi[a],
+    q - lo[a]] (the offset bounds), or is q - ``fallback`` where ``far[a, i]``. Decided,
+    ``actions[i]`` is the first action with the largest lower end when that end is above every
+    other action's upper end; else ``actions[i]`` = -1 and ``search[a, i]`` marks the
+    calibrated look-ups of the actions whose upper end reaches the largest lower end (every
+    action when a Q-value is NaN). ``counts``: undecided states, look-ups marked, calibrated
+    look-ups (not far)."""
     b, n = q.shape
     lower = np.empty(n)
     upper = np.empty(n)
-    undecided = 0
     for i in range(b):
         nan = False
         for a in range(n):
-            if far[i, a]:
+            if far[a, i]:
                 lower[a] = q[i, a] - fallback
                 upper[a] = lower[a]
             else:
+                counts[2] += 1
                 lower[a] = q[i, a] - hi[a]
                 upper[a] = q[i, a] - lo[a]
             nan = nan or np.isnan(q[i, a])
@@ -155,27 +158,30 @@ def _decide(
         if not nan and lower[best] > other:
             actions[i] = best
             continue
-        undecided += 1
+        counts[0] += 1
         actions[i] = -1
         for a in range(n):
-            reach[i, a] = nan or upper[a] >= lower[best]
-    return undecided
+            if not far[a, i] and (nan or upper[a] >= lower[best]):
+                search[a, i] = True
+                counts[1] += 1
 
 
 @numba.njit(cache=True, nogil=True)
 def _finish(
-    q: np.ndarray, off: np.ndarray, reach: np.ndarray, actions: np.ndarray
+    q: np.ndarray, off: np.ndarray, far: np.ndarray, search: np.ndarray, actions: np.ndarray
 ) -> None:  # pragma: no cover - compiled
-    """``actions[i]`` of each undecided state (-1): the first maximum of q - ``off`` over the
-    actions ``reach`` marks (the first NaN, as numpy's argmax), the others being below it."""
+    """``actions[i]`` of each undecided state (-1): the first maximum of q - ``off`` (``off``
+    (A, B): the fallback where ``far``, searched where ``search``) over the actions that can
+    still be it (far or searched; the others are below it), the first NaN as numpy's argmax
+    takes it."""
     for i in range(q.shape[0]):
         if actions[i] >= 0:
             continue
         best, top = -1, -np.inf
         for a in range(q.shape[1]):
-            if not reach[i, a]:
+            if not (search[a, i] or far[a, i]):
                 continue
-            v = q[i, a] - off[i, a]
+            v = q[i, a] - off[a, i]
             if np.isnan(v):
                 best = a
                 break
@@ -443,30 +449,35 @@ class CCNN(BaseCalibrator):
             return super().select_actions(qv, x)
         z = (self._states(x) - self.mean_) / self.std_
         b, n_actions = qv.shape
-        feats = [self._features(z, a) for a in range(n_actions)]
+        if self.action_as_feature:
+            feats = [np.ascontiguousarray(self._features(z, a)) for a in range(n_actions)]
+        else:
+            feats = [np.ascontiguousarray(z)] * n_actions
         groups = [0 if self.action_as_feature else a for a in range(n_actions)]
-        far = np.ones((b, n_actions), dtype=bool)
+        far = np.empty((n_actions, b), dtype=bool)  # one contiguous row per action
         for a, g in enumerate(groups):
             tree = self._trees[g]
-            if tree is not None:
-                far[:, a] = tree.within(feats[a], self.k, self.cutoffs_[g])
-        lo, hi = (np.ascontiguousarray(v[groups]) for v in self._bounds)
+            if tree is None:
+                far[a] = True
+            else:
+                tree.within(feats[a], self.k, self.cutoffs_[g], out=far[a])
+        lo, hi = self._bounds
         actions = np.empty(b, dtype=np.int64)
-        reach = np.zeros((b, n_actions), dtype=bool)
-        undecided = _decide(qv, far, lo, hi, float(self.fallback_), actions, reach)
-        self._searched = undecided
-        search = reach & ~far
-        calibrated = b * n_actions - int(far.sum())
-        if not calibrated or search.sum() > PRUNE_MAX_SEARCHED * calibrated:
+        search = np.zeros((n_actions, b), dtype=bool)
+        counts = np.zeros(3, dtype=np.int64)  # undecided states, look-ups to search, calibrated
+        _decide(qv, far, lo[groups], hi[groups], float(self.fallback_), actions, search, counts)
+        self._searched = int(counts[0])
+        if not counts[2] or counts[1] > PRUNE_MAX_SEARCHED * counts[2]:
             self._prune_pause = PRUNE_PAUSE
-        if not undecided:
-            return actions, far
-        off = np.full((b, n_actions), float(self.fallback_))
+        mask = far.T
+        if not counts[0]:
+            return actions, mask
+        off = np.full((n_actions, b), float(self.fallback_))
         for a, g in enumerate(groups):
-            todo = np.flatnonzero(search[:, a])
+            todo = np.flatnonzero(search[a])
             tree = self._trees[g]
             if todo.size and tree is not None:
-                off[todo, a] = tree.offsets(
+                off[a, todo] = tree.offsets(
                     feats[a][todo],
                     self.k,
                     self._rank,
@@ -474,8 +485,8 @@ class CCNN(BaseCalibrator):
                     self.fallback_,
                     kernel=self._tree_kernel,
                 )[0]
-        _finish(qv, off, reach, actions)
-        return actions, far
+        _finish(qv, off, far, search, actions)
+        return actions, mask
 
     # ------------------------------------------------------------------ reporting and files
     def summary(self) -> dict[str, Any]:

@@ -146,16 +146,20 @@ class StateTree:
         )  # fmt: skip
         return out, far
 
-    def within(self, queries: np.ndarray, k: int, radius: float) -> np.ndarray:
+    def within(
+        self, queries: np.ndarray, k: int, radius: float, out: np.ndarray | None = None
+    ) -> np.ndarray:
         """(B, d) queries -> (B,) bool: whether each look-up falls back, the ``far`` flags of
-        :meth:`offsets` (fewer than k points within ``radius``), without finding the k nearest.
+        :meth:`offsets` (fewer than k points within ``radius``), without finding the k nearest;
+        written into ``out`` (a contiguous (B,) bool array) when given.
 
         A count: boxes wholly beyond cKDTree's bound are skipped, boxes wholly within the
         radius (their farthest corner inside it by a relative margin of 1e-9) add their size,
         the rest are opened down to single points tested as :meth:`offsets` tests its k-th,
         and a look-up stops at k points."""
         q = np.ascontiguousarray(queries, dtype=np.float64)
-        far = np.ones(q.shape[0], dtype=np.bool_)
+        far = np.ones(q.shape[0], dtype=np.bool_) if out is None else out
+        far[:] = True
         if self.n < k or not q.shape[0]:
             return far
         bound = inclusive_bound(radius)
