@@ -1,7 +1,8 @@
 """The bundle format: experiments as files that travel (docs/store.md#bundles).
 
 A bundle is a directory, or the same files in one ``.tar`` / ``.tar.gz`` archive (the name
-decides), of open formats only:
+decides; inside it the files are in one folder named after the archive, and a tar of a bundle
+directory reads too), of open formats only:
 
     manifest.json              format and versions, experiments and spec hashes, job keys,
                                the agents' environment fingerprints, every file's sha256
@@ -120,7 +121,9 @@ def write_bundle(out: Path, manifest: dict[str, Any], files: dict[str, bytes]) -
     try:
         if is_archive(out):
             target = tmp / "bundle"
-            target.write_bytes(_tar(everything, gz=not out.name.endswith(".tar")))
+            top = archive_folder(out)
+            files_in = {f"{top}/{rel}": blob for rel, blob in everything.items()}
+            target.write_bytes(_tar(files_in, gz=not out.name.endswith(".tar")))
         else:
             target = tmp / "bundle"
             for rel, blob in everything.items():
@@ -131,6 +134,15 @@ def write_bundle(out: Path, manifest: dict[str, Any], files: dict[str, bytes]) -
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     return manifest
+
+
+def archive_folder(path: Path) -> str:
+    """The one folder an archive's files are in (``tiny.tar.gz``: ``tiny``), so that
+    ``tar xf`` gives the bundle's directory back instead of spilling its files."""
+    name = path.name
+    for suffix in ARCHIVES:
+        name = name.removesuffix(suffix)
+    return name if _PATH.fullmatch(name) and name not in (".", "..") else "bundle"
 
 
 def _tar(files: dict[str, bytes], gz: bool) -> bytes:
@@ -190,6 +202,12 @@ def _from_tar(path: Path) -> dict[str, bytes]:
                 files[_safe(rel)] = handle.read()
     except (tarfile.TarError, OSError, EOFError) as exc:
         raise BundleError(path.name, f"not a readable tar archive: {exc}") from None
+    tops = {rel.split("/", 1)[0] for rel in files}
+    if MANIFEST not in files and len(tops) == 1 and all("/" in rel for rel in files):
+        top = tops.pop()  # the bundle's folder (archive_folder), or a tar of the directory
+        files = {rel.split("/", 1)[1]: blob for rel, blob in files.items()}
+        if MANIFEST not in files:
+            raise BundleError(f"{top}/{MANIFEST}", "missing: not a ccalib bundle")
     return files
 
 

@@ -152,10 +152,16 @@ def test_an_archive_holds_the_same_files(exported: Path, tmp_path: Path, tiny_ru
     assert result.exit_code == 0, result.output
     with tarfile.open(tgz) as tar:
         inside = {m.name: tar.extractfile(m).read() for m in tar if m.isfile()}  # type: ignore[union-attr]
-    assert inside == _files(exported)
+    assert inside == {f"tiny/{rel}": blob for rel, blob in _files(exported).items()}
     result = _cli("import", tgz, "-w", tmp_path / "ws", "--no-track")
     assert result.exit_code == 0, result.output
     assert "12 new" in result.output
+    mine = tmp_path / "mine.tar"  # a tar a user made of the bundle's directory
+    with tarfile.open(mine, "w") as tar:
+        tar.add(exported, arcname=exported.name)
+    result = _cli("import", mine, "-w", tmp_path / "ws", "--no-track")
+    assert result.exit_code == 0, result.output
+    assert "12 left as they were" in result.output
 
 
 def _nothing_written(ws: Path) -> None:
