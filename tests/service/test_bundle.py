@@ -330,3 +330,33 @@ def test_a_known_job_that_is_not_done_takes_the_bundles_result(
         s.execute(update(Job).where(Job.key == key).values(status="running", lease_owner="h:1"))
     result = _cli("import", exported, "-w", ws, "--no-track")
     assert result.exit_code == 2 and f"job {key}" in result.output and "running" in result.output
+
+
+def test_experiments_that_share_jobs_travel_together(exported: Path, tmp_path: Path) -> None:
+    from service.planner.plan import plan
+    from service.spec.experiment import parse_spec
+    from service.store.records import refresh_ratios
+
+    ws = tmp_path / "ws"
+    assert _cli("import", exported, "-w", ws, "--no-track").exit_code == 0
+    spec = parse_spec({**TINY_SPEC, "name": "tiny-relabelled"})  # the same jobs, another name
+    with Workspace.resolve(ws) as w:
+        store = w.store()
+        exp_id = store.register_experiment(
+            spec.name, spec.model_dump(mode="json"), spec.spec_hash()
+        )
+        store.add_jobs(exp_id, plan(spec))
+        refresh_ratios(store, exp_id, spec.r_min())
+    both = tmp_path / "both.bundle"
+    result = _cli("export", "tiny", "tiny-relabelled", "--out", both, "-w", ws)
+    assert result.exit_code == 0, result.output
+    manifest = json.loads((both / "manifest.json").read_text())
+    assert len(manifest["jobs"]) == 12  # shared jobs once
+    assert [e["name"] for e in manifest["experiments"]] == ["tiny", "tiny-relabelled"]
+    other = tmp_path / "other"
+    result = _cli("import", both, "-w", other, "--no-track")
+    assert result.exit_code == 0, result.output
+    assert "2 experiment(s) new; jobs: 12 new" in result.output
+    for name in ("tiny", "tiny-relabelled"):
+        ratios = [_cli("ratios", name, "--format", "csv", "-w", w).output for w in (ws, other)]
+        assert ratios[0] == ratios[1] and len(ratios[0].splitlines()) == 9
