@@ -63,8 +63,9 @@ R_MIN: dict[str, float] = {
 # MountainCar: -1 per step, the goal step too, 200-step limit: -200 exactly when the goal is
 # never reached; every return is <= -1 (the best reachable is about -86), 0 as the top.
 # Acrobot: -1 per step, 0 on the goal step, 500-step limit: -500 exactly, 0 its supremum.
-# LunarLander: shaping telescopes to no finite definitional bound; the convention is the
-# crash penalty -100 to the "solved" score 200 of the env's documentation.
+# LunarLander: the shaping telescopes; distance upward and speed are bounded only by what the
+# physics reaches in 1000 steps, so the definition states no finite range; the convention is
+# the crash penalty -100 to the "solved" score 200 of the env's documentation.
 RETURN_RANGE: dict[str, tuple[float, float]] = {
     "Acrobot-v1": (-500.0, 0.0),
     "MountainCar-v0": (-200.0, 0.0),

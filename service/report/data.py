@@ -182,9 +182,15 @@ def normalised_frame(
     seed: int,
 ) -> pd.DataFrame:  # fmt: skip
     """Per (algo, method): the headline of the return difference over the env's return range
-    and its CI (``ccalib.stats.normalised_headline``), over every (seed, shift value) row, those
-    below r_min included, as P(improvement); empty without a return range."""
-    from ccalib.stats import DegenerateIntervalWarning, normalised_headline
+    and its CI (as ``ccalib.stats.normalised_headline``, whose P(improvement) is
+    :func:`improvement_frame`'s), over every (seed, shift value) row, those below r_min
+    included, as P(improvement); empty without a return range."""
+    from ccalib.stats import (
+        DegenerateIntervalWarning,
+        bootstrap_ci,
+        headline,
+        normalised_difference,
+    )
 
     if return_range is None or not len(ratios):
         return pd.DataFrame(columns=NORMALISED_COLUMNS)
@@ -193,12 +199,12 @@ def normalised_frame(
         mu_c, mu_u = _paired_means(g)
         if mu_c.empty:
             continue
+        d = normalised_difference(mu_c.to_numpy(), mu_u.to_numpy(), return_range)
         with warnings.catch_warnings():  # one seed: the documented point interval
             warnings.simplefilter("ignore", DegenerateIntervalWarning)
-            h = normalised_headline(mu_c.to_numpy(), mu_u.to_numpy(), return_range, reps=reps,
-                                    level=level, seed=seed)  # fmt: skip
-        rows.append({"algo": algo, "method": method, "d": h.value, "d_lo": h.ci_lo,
-                     "d_hi": h.ci_hi})  # fmt: skip
+            lo, hi = bootstrap_ci(d, None, reps=reps, level=level, seed=seed)
+        rows.append({"algo": algo, "method": method, "d": headline(d), "d_lo": float(lo),
+                     "d_hi": float(hi)})  # fmt: skip
     return pd.DataFrame(rows, columns=NORMALISED_COLUMNS)
 
 

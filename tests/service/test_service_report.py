@@ -159,7 +159,7 @@ def test_the_headline_table_has_family_wise_intervals_and_the_normalised_differe
     import pandas as pd
     import scipy.stats as ss
 
-    from ccalib.stats import bootstrap_ci
+    from ccalib.stats import bootstrap_ci, normalised_headline
     from service.report.data import (
         ExperimentReport,
         familywise_frame,
@@ -202,6 +202,10 @@ def test_the_headline_table_has_family_wise_intervals_and_the_normalised_differe
         d = d.reshape(8, 3)  # rows are seed-major, shift value within seed
         assert r.d == pytest.approx(np.mean([ss.trim_mean(d[:, j], 0.25) for j in range(3)]))
         assert r.d_lo <= r.d <= r.d_hi
+        h = normalised_headline(one["mu_calibrated"].to_numpy().reshape(8, 3),
+                                one["mu_uncalibrated"].to_numpy().reshape(8, 3), (0, 500),
+                                reps=reps, seed=0)  # fmt: skip
+        assert (r.d, r.d_lo, r.d_hi) == (h.value, h.ci_lo, h.ci_hi)
     rep = ExperimentReport(name="tiny", spec=spec, ratios=ratios,
                            summary=summary_frame(ratios, spec),
                            agents=pd.DataFrame(columns=["seed", "algo", "kept", "environment"]),
