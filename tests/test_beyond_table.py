@@ -29,7 +29,7 @@ def test_table_from_report_folders(tmp_path: Path) -> None:
     shutil.copytree(THESIS, tmp_path / "beyond-cartpole-randomised")  # the same agents
     shutil.copytree(THESIS, tmp_path / "beyond-cartpole-randomised-30")  # a "-N": N seeds
     shutil.copytree(THESIS, tmp_path / "beyond-cartpole-randomisedx")  # not a randomised run
-    frame = build.main(tmp_path)
+    frame = full = build.main(tmp_path)
     tagged = frame[frame["experiment"] == "beyond-cartpole-randomised-30"]
     assert set(tagged["method"]) >= {"randomised (30 seeds)", "randomised (30 seeds) + cc-disc",
                                      "randomised (30 seeds): cc-disc vs randomised"}  # fmt: skip
@@ -55,6 +55,36 @@ def test_table_from_report_folders(tmp_path: Path) -> None:
     assert (tmp_path / "beyond.csv").is_file() and (tmp_path / "beyond.png").is_file()
     text = (tmp_path / "report.md").read_text()
     assert "| CartPole | cc-disc | paired | 1.046 (1.020 – 1.092) | 14 |" in text
+    # the family: every paired row with a headline (the copies share their seeds), its
+    # headlines the reports', each Bonferroni interval around the row's own CI
+    family = pd.read_csv(tmp_path / "familywise.csv")
+    paired = full[(full["comparison"] == "paired") & full["headline"].notna()]
+    assert len(family) == len(paired) and set(family["family"]) == {len(paired)}
+    both = family.merge(paired, on=["experiment", "method"], suffixes=("", "_row"))
+    assert both["headline"].to_numpy() == pytest.approx(both["headline_row"].to_numpy(), rel=1e-12)
+    assert (both["bonferroni_lo"] <= both["ci_lo"]).all()
+    assert (both["ci_hi"] <= both["bonferroni_hi"]).all()
+    assert (both["bonferroni_lo"] <= both["simultaneous_lo"] + 1e-12).all()
+    assert (both["simultaneous_hi"] <= both["bonferroni_hi"] + 1e-12).all()
+    lines = build.page_tables(full, family)["beyond-cartpole"].splitlines()
+    assert "family-wise CI (Bonferroni; * Holm)" in lines[0]
+    (disc,) = [line for line in lines if line.startswith("| CC-DISC, thesis rule")]
+    f = family[(family["experiment"] == "beyond-cartpole") & (family["method"] == "cc-disc")].iloc[
+        0
+    ]
+    assert f"| {f['bonferroni_lo']:.3f} – {f['bonferroni_hi']:.3f} *" in disc
+    # the return difference over CartPole's range [0, 500], by hand from ratios.csv
+    from scipy.stats import trim_mean
+
+    diff = pd.read_csv(tmp_path / "normalised.csv").set_index(["experiment", "method"])
+    assert len(diff) == (full["comparison"] == "paired").sum()
+    one = ratios[ratios["method"] == "cc-disc"]
+    d = (one["mu_calibrated"] - one["mu_uncalibrated"]) / 500.0
+    per_shift = d.groupby(one["shift_value"]).apply(lambda x: trim_mean(x, 0.25))
+    got = diff.loc[("beyond-cartpole", "cc-disc")]
+    assert got["difference"] == pytest.approx(per_shift.mean(), rel=1e-12)
+    assert got["difference_lo"] <= got["difference"] <= got["difference_hi"]
+    assert (got["return_lo"], got["return_hi"]) == (0.0, 500.0)
 
 
 @pytest.fixture(scope="module")
@@ -73,7 +103,8 @@ def test_the_page_tables_are_the_committed_folders(committed) -> None:
     frame = pd.read_csv(ROOT / "results" / "beyond" / "beyond.csv")
     # the committed CSV is the folders' (run: python results/beyond/build.py)
     pd.testing.assert_frame_equal(frame, table, check_dtype=False, rtol=1e-12)
-    tables = build.page_tables(frame)
+    family = pd.read_csv(ROOT / "results" / "beyond" / "familywise.csv")
+    tables = build.page_tables(frame, family)
     assert {n.split("-")[1] for n in tables} >= {"cartpole", "mountaincar"}
     page = PAGE.read_text()
     for name, text in tables.items():
@@ -81,6 +112,42 @@ def test_the_page_tables_are_the_committed_folders(committed) -> None:
             f"{PAGE.name} lacks the table of {name}: python results/beyond/build.py"
         )
         assert len(text.splitlines()) - 2 == (frame["experiment"] == name).sum()
+
+
+def test_the_committed_family_wise_intervals_are_the_folders(committed) -> None:
+    """familywise.csv is build.familywise of the committed folders (bit for bit up to float
+    printing), and the adjusted intervals say what the page says: CartPole's thesis rule,
+    `fallback: auto` and test-time adaptation stay above 1, LunarLander's CC-NN `auto` rows
+    (on states and on embeddings) do not."""
+    build, frame = committed
+    family = pd.read_csv(ROOT / "results" / "beyond" / "familywise.csv")
+    again = build.familywise(frame)
+    pd.testing.assert_frame_equal(family, again, check_dtype=False, rtol=1e-12)
+    rows = family.set_index(["env", "method"])
+    assert set(family.groupby("env")["family"].first()) == {20, 22, 17, 21}
+    for method in ("cc-disc", "cc-disc-auto", "cc-disc-tta"):
+        r = rows.loc[("CartPole-v1", method)]
+        assert r["bonferroni_lo"] > 1 and r["holm_excludes_1"]
+    for method in ("cc-nn-auto", "cc-nn-embedding-auto (20 episodes)"):
+        r = rows.loc[("LunarLander-v3", method)]
+        assert r["ci_lo"] > 1 and r["bonferroni_lo"] < 1 and not r["holm_excludes_1"]
+
+
+def test_the_committed_normalised_differences_are_the_folders(committed) -> None:
+    """normalised.csv is build.normalised of the committed folders: recomputed here for
+    MountainCar's `fallback: auto` and thesis rule (the ratio's fragile env) and LunarLander's
+    CC-NN `auto` (the bootstrap makes the whole file too slow to redo in a test)."""
+    build, frame = committed
+    committed_csv = pd.read_csv(ROOT / "results" / "beyond" / "normalised.csv")
+    pick = [("beyond-mountaincar", "cc-disc-auto"), ("beyond-mountaincar", "cc-disc"),
+            ("beyond-lunarlander", "cc-nn-auto")]  # fmt: skip
+    key = list(zip(frame["experiment"], frame["method"], strict=True))
+    again = build.normalised(frame[[k in pick for k in key]])
+    want = committed_csv[[k in pick for k in zip(committed_csv["experiment"],
+                                                 committed_csv["method"], strict=True)]]  # fmt: skip
+    pd.testing.assert_frame_equal(want.reset_index(drop=True), again, check_dtype=False,
+                                  rtol=1e-12)  # fmt: skip
+    assert len(committed_csv) == (frame["comparison"] == "paired").sum()
 
 
 def test_recomputed_percentile_cis_are_the_reports_and_bca_is_printed_beside(committed) -> None:

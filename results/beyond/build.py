@@ -3,7 +3,9 @@
 ``python results/beyond/build.py`` reads the committed report folders beside this file
 (``beyond-<env>/``, ``beyond-<env>-embedding/``, ``beyond-<env>-alpha/`` and
 ``beyond-<env>-randomised/``, each as ``ccalib run`` wrote it) and
-writes ``beyond.csv``, ``report.md`` and ``beyond.png``/``.svg``, and prints the tables of
+writes ``beyond.csv``, ``familywise.csv`` (:func:`familywise`), ``normalised.csv``
+(:func:`normalised`), ``report.md`` and
+``beyond.png``/``.svg``, and prints the tables of
 docs/results/beyond.md (:func:`page_tables`; ``tests/test_beyond_table.py`` checks the page has them).
 Nothing here reruns an experiment; every number comes from the folders' ``summary.csv``,
 ``ratios.csv``, ``agents.csv`` and ``evaluations.csv``.
@@ -281,8 +283,20 @@ def _headline_cell(r: pd.Series) -> str:
     return f"{r['headline']:.3f} ({r['ci_lo']:.3f} – {r['ci_hi']:.3f})"
 
 
-def _cells(r: pd.Series) -> str:
-    return (f"{_headline_cell(r)} | "
+def _family_cell(r: pd.Series, family: pd.DataFrame | None) -> str:
+    """`` | lo – hi[ *]`` (Bonferroni interval, ``*``: Holm excludes 1), ``| —`` for a row
+    outside every family (undefined, or unpaired); nothing without ``family``."""
+    if family is None:
+        return ""
+    hit = family[(family["experiment"] == r["experiment"]) & (family["method"] == r["method"])]
+    if hit.empty:
+        return " — |"
+    f = hit.iloc[0]
+    return f" {f['bonferroni_lo']:.3f} – {f['bonferroni_hi']:.3f}{' *' if f['holm_excludes_1'] else ''} |"
+
+
+def _cells(r: pd.Series, family: pd.DataFrame | None = None) -> str:
+    return (f"{_headline_cell(r)} |{_family_cell(r, family)} "
             f"{r['p_improvement']:.2f} ({r['p_lo']:.2f} – {r['p_hi']:.2f}) | "
             f"{r['nominal_calibrated']:.1f} | {100 * r['nominal_cost']:+.2f} % |")  # fmt: skip
 
@@ -293,7 +307,7 @@ def _ranked(g: pd.DataFrame, names: pd.Series, order: list[str]) -> pd.DataFrame
     return g.assign(_rank=rank.to_numpy()).sort_values("_rank", kind="stable")
 
 
-def _randomised_lines(g: pd.DataFrame) -> list[str]:
+def _randomised_lines(g: pd.DataFrame, family: pd.DataFrame | None = None) -> list[str]:
     """Rows against plain DQN (unpaired) first, then against the randomised agents (paired);
     :data:`POLICIES` order within each, the uncalibrated agents first."""
     # table()'s names: "randomised", "randomised + M" (unpaired), "randomised: M vs randomised",
@@ -306,25 +320,29 @@ def _randomised_lines(g: pd.DataFrame) -> list[str]:
         policy = "randomised DQN" + (f" + {POLICIES.get(r['_inner'], r['_inner'])}"
                                      if r["_inner"] else "")  # fmt: skip
         vs = "plain DQN" if r["comparison"] == "unpaired" else "randomised DQN"
-        lines.append(f"| {policy} | {vs} | {_cells(r)}")
+        lines.append(f"| {policy} | {vs} | {_cells(r, family)}")
     return lines
 
 
-def page_tables(frame: pd.DataFrame) -> dict[str, str]:
+def page_tables(frame: pd.DataFrame, family: pd.DataFrame | None = None) -> dict[str, str]:
     """The tables of docs/results/beyond.md, one per experiment folder (``frame``: :func:`table`'s rows):
-    method | headline | P(improvement) | nominal return | nominal cost, rows in
-    :data:`LABELS` order (randomised experiments: policy | vs | ...)."""
-    head = "| headline (95 % CI) | P(improvement) | nominal return | nominal cost |"
+    method | headline | [family-wise |] P(improvement) | nominal return | nominal cost, rows in
+    :data:`LABELS` order (randomised experiments: policy | vs | ...); the family-wise column
+    with ``family`` (:func:`familywise`'s rows): the Bonferroni interval over the env's paired
+    rows, ``*`` where Holm's step-down excludes 1."""
+    fam = "" if family is None else " family-wise CI (Bonferroni; * Holm) |"
+    head = f"| headline (95 % CI) |{fam} P(improvement) | nominal return | nominal cost |"
+    rule = "|---" * (head.count("|") - 1)
     tables = {}
     for name, g in frame.groupby("experiment", sort=False):
         if RANDOMISED.search(str(name)):
-            lines = [f"| policy | vs {head}", "|---|---|---|---|---|---|", *_randomised_lines(g)]
+            lines = [f"| policy | vs {head}", f"|---|---{rule}|", *_randomised_lines(g, family)]
         else:
             labels = EMBEDDING_LABELS if str(name).endswith("-embedding") else LABELS
             base = g["method"].str.replace(r" \(\d+ episodes\)$", "", regex=True)
-            lines = [f"| method {head}", "|---|---|---|---|---|"]
+            lines = [f"| method {head}", f"|---{rule}|"]
             for _, r in _ranked(g.assign(_base=base), base, list(labels)).iterrows():
-                lines.append(f"| {labels.get(r['_base'], r['_base'])} | {_cells(r)}")
+                lines.append(f"| {labels.get(r['_base'], r['_base'])} | {_cells(r, family)}")
         tables[str(name)] = "\n".join(lines)
     return tables
 
@@ -360,9 +378,109 @@ def recomputed_ci(frame: pd.DataFrame, root: Path = HERE, method: str = "bca") -
     return pd.DataFrame(rows, columns=["env", "method", "headline", "ci_lo", "ci_hi"])
 
 
+FAMILY_COLUMNS = ["env", "method", "experiment", "family", "headline", "ci_lo", "ci_hi",
+                  "bonferroni_lo", "bonferroni_hi", "p_value", "p_holm", "holm_excludes_1",
+                  "simultaneous_lo", "simultaneous_hi", "sup_t_lo", "sup_t_hi"]  # fmt: skip
+
+
+def _base_method(label: str) -> str:
+    """The method name in a folder's ratios.csv of a :func:`table` label."""
+    label = re.sub(r" \(\d+ episodes\)$", "", label)
+    return re.sub(rf"^{RUN}: (.*) vs randomised$", r"\1", label)
+
+
+def _kept(folder: Path) -> tuple[int, ...]:
+    agents = _read(folder, "agents.csv")
+    return tuple(sorted(int(s) for s in agents.loc[agents["kept"].astype(bool), "seed"]))
+
+
+def familywise(frame: pd.DataFrame, root: Path = HERE) -> pd.DataFrame:
+    """Each env's paired rows with a defined headline as one family of ``m`` comparisons.
+
+    Replicates: rows whose experiments kept the same seeds (the plain agents: ``beyond-<env>``,
+    ``-embedding``, ``-alpha``) are resampled together, one seed resample per replicate for
+    all of them (``ccalib.stats.family_replicates``, the reports' ratios with flagged rows
+    left out); other seed sets (the randomised agents) from the same generator on their own.
+    From the (REPS, m) replicates: the Bonferroni intervals at ``1 - (1 - LEVEL) / m``, the
+    percentile-bootstrap p-values of "headline = 1" with Holm's step-down, the max-statistic
+    simultaneous intervals on the percentile scale (``simultaneous``) and the standardised
+    ``theta -/+ c se`` ones (``sup_t``; docs/semantics.md#family-wise-intervals).
+    """
+    from ccalib.stats import (
+        bonferroni_intervals,
+        bootstrap_p_values,
+        family_replicates,
+        holm,
+        simultaneous_intervals,
+        simultaneous_percentile_intervals,
+    )
+
+    rng = np.random.default_rng(SEED)
+    paired = frame[(frame["comparison"] == "paired") & frame["headline"].notna()]
+    out = []
+    for _, rows in paired.groupby("env", sort=False):
+        rows = rows.reset_index(drop=True)
+        groups: dict[tuple[int, ...], list[int]] = {}
+        mats = []
+        for i, r in rows.iterrows():
+            ratios = _read(root / r["experiment"], "ratios.csv")
+            one = ratios[(ratios["method"] == _base_method(r["method"]))
+                         & ~ratios["below_r_min"].astype(bool)]  # fmt: skip
+            mats.append(one.pivot(index="seed", columns="shift_value", values="ratio"))
+            groups.setdefault(_kept(root / r["experiment"]), []).append(int(i))  # type: ignore[call-overload]
+        m = len(rows)
+        theta, boot = np.empty(m), np.empty((REPS, m))
+        for seeds, idx in groups.items():
+            shifts = sorted(set().union(*(mats[i].columns for i in idx)))
+            data = np.stack([mats[i].reindex(index=list(seeds), columns=shifts).to_numpy()
+                             for i in idx], axis=1)  # fmt: skip
+            theta[idx], boot[:, idx] = family_replicates(data, REPS, rng, nan_policy="omit")
+        with warnings.catch_warnings():  # resamples drawing only missing seeds: dropped
+            warnings.simplefilter("ignore", RuntimeWarning)
+            b_lo, b_hi = bonferroni_intervals(boot, LEVEL)
+            s_lo, s_hi, _ = simultaneous_percentile_intervals(boot, LEVEL)
+            t_lo, t_hi, _ = simultaneous_intervals(theta, boot, LEVEL)
+        p = bootstrap_p_values(boot)
+        p_holm, reject = holm(p, LEVEL)
+        for i, r in rows.iterrows():
+            k = int(i)  # type: ignore[call-overload]
+            out.append([r["env"], r["method"], r["experiment"], m, theta[k], r["ci_lo"],
+                        r["ci_hi"], b_lo[k], b_hi[k], p[k], p_holm[k], bool(reject[k]), s_lo[k],
+                        s_hi[k], t_lo[k], t_hi[k]])  # fmt: skip
+    return pd.DataFrame(out, columns=FAMILY_COLUMNS)
+
+
+NORMALISED_COLUMNS = ["env", "method", "experiment", "return_lo", "return_hi", "headline",
+                      "difference", "difference_lo", "difference_hi", "p_improvement", "p_lo",
+                      "p_hi"]  # fmt: skip
+
+
+def normalised(frame: pd.DataFrame, root: Path = HERE) -> pd.DataFrame:
+    """Per paired row: the headline of the return difference over the env's return range
+    (``ccalib.stats.normalised_headline`` with ``ccalib.agents.RETURN_RANGE``; every kept
+    seed and shift value, those below r_min included) beside the ratio's headline."""
+    from ccalib.agents import RETURN_RANGE
+    from ccalib.stats import normalised_headline
+
+    out = []
+    for _, r in frame[frame["comparison"] == "paired"].iterrows():
+        ratios = _read(root / r["experiment"], "ratios.csv")
+        one = ratios[ratios["method"] == _base_method(r["method"])]
+        mu = {c: one.pivot(index="seed", columns="shift_value", values=c).to_numpy()
+              for c in ("mu_calibrated", "mu_uncalibrated")}  # fmt: skip
+        span = RETURN_RANGE[r["env"]]
+        h = normalised_headline(mu["mu_calibrated"], mu["mu_uncalibrated"], span, reps=REPS,
+                                level=LEVEL, seed=SEED)  # fmt: skip
+        out.append([r["env"], r["method"], r["experiment"], *span, r["headline"], h.value,
+                    h.ci_lo, h.ci_hi, h.p_improvement, h.p_lo, h.p_hi])  # fmt: skip
+    return pd.DataFrame(out, columns=NORMALISED_COLUMNS)
+
+
 def main(root: Path = HERE) -> pd.DataFrame:
     frame = table(root)
     frame.to_csv(root / "beyond.csv", index=False)
+    familywise(frame, root).to_csv(root / "familywise.csv", index=False)
+    normalised(frame, root).to_csv(root / "normalised.csv", index=False)
     (root / "report.md").write_text(INTRO + markdown(frame))
     draw(frame, root / "beyond")
     return frame
@@ -371,12 +489,19 @@ def main(root: Path = HERE) -> pd.DataFrame:
 if __name__ == "__main__":
     import sys
 
-    frame = main(Path(sys.argv[1]) if len(sys.argv) > 1 else HERE)
+    root = Path(sys.argv[1]) if len(sys.argv) > 1 else HERE
+    frame = main(root)
     print(markdown(frame))
-    for name, text in page_tables(frame).items():  # the page's tables, as it shows them
+    family = pd.read_csv(root / "familywise.csv")
+    for name, text in page_tables(frame, family).items():  # the page's tables, as it shows them
         print(f"table of {name}:\n\n{text}\n")
     print("Rows meeting the bar, their CI by BCa beside the percentile CI:\n")
     ok, bca = passing(frame), recomputed_ci(frame, method="bca")
     for r, b in zip(ok.itertuples(), bca.itertuples(), strict=True):
         print(f"- {r.env} {r.method}: {r.headline:.3f}, percentile {r.ci_lo:.3f} – "
               f"{r.ci_hi:.3f}, BCa {b.ci_lo:.3f} – {b.ci_hi:.3f}")  # fmt: skip
+    print("\nThose rows adjusted for their env's family of paired comparisons:\n")
+    for r in passing(frame).merge(family, on=["experiment", "method"]).itertuples():
+        print(f"- {r.env_x} {r.method} (family of {r.family}): Bonferroni {r.bonferroni_lo:.3f} – "
+              f"{r.bonferroni_hi:.3f}, simultaneous {r.simultaneous_lo:.3f} – "
+              f"{r.simultaneous_hi:.3f}, Holm {'excludes' if r.holm_excludes_1 else 'keeps'} 1")  # fmt: skip
