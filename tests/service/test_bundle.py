@@ -17,7 +17,7 @@ import numpy as np
 import pandas as pd
 import pytest
 import yaml
-from sqlalchemy import select, update
+from sqlalchemy import delete, select, update
 from tiny_spec import TINY_SPEC
 from typer.testing import CliRunner
 
@@ -29,7 +29,7 @@ from service.workspace import Workspace
 pytestmark = pytest.mark.integration
 
 
-def _cli(*args: str) -> Any:
+def _cli(*args: str | Path) -> Any:
     return CliRunner().invoke(app, [str(a) for a in args])
 
 
@@ -84,6 +84,7 @@ def _round_trip(
 
     client = MlflowClient(Workspace.resolve(ws, db=db_url).mlflow_uri)
     exp = client.get_experiment_by_name("tiny")  # the UI shows the imported experiment
+    assert exp is not None
     runs = client.search_runs([exp.experiment_id])
     assert sorted(r.data.tags["ccalib.kind"] for r in runs) == sorted(
         ["train"] * 2 + ["calibrate"] * 4 + ["evaluate"] * 6
@@ -127,9 +128,11 @@ def _round_trip(
         pd.testing.assert_frame_equal(ours.summary, theirs.summary)
         pd.testing.assert_frame_equal(ours.ratios, theirs.ratios)
     kinds = [r.data.tags.get("ccalib.kind") for r in client.search_runs([exp.experiment_id])]
-    assert sorted(kinds).count("train") == 2  # the run logged no job twice
+    assert kinds.count("train") == 2  # the run logged no job twice
 
 
+# 12-19 s on a quiet 2-core machine, 36-75 s on a loaded one (MLflow logs 12 runs)
+@pytest.mark.slow
 @pytest.mark.postgres
 def test_round_trip_sqlite_to_postgresql_and_back(
     exported: Path, tiny_run: dict[str, Any], postgres_url: str, tmp_path: Path,
@@ -138,6 +141,7 @@ def test_round_trip_sqlite_to_postgresql_and_back(
     _round_trip(exported, tiny_run, postgres_url, tmp_path, monkeypatch)
 
 
+@pytest.mark.slow
 def test_round_trip_sqlite_to_sqlite(
     exported: Path, tiny_run: dict[str, Any], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
@@ -227,8 +231,8 @@ def _corrupt(bundle: Path, case: str) -> str:
         from ccalib.agents import torchnet
 
         rel = _first(bundle, "models/*.zip")
-        blob = (bundle / rel).read_bytes()
-        manifest, _ = torchnet.read_packed(blob, rel, torchnet.INFERENCE_FORMAT)
+        packed = (bundle / rel).read_bytes()
+        manifest, _ = torchnet.read_packed(packed, rel, torchnet.INFERENCE_FORMAT)
         (bundle / rel).write_bytes(torchnet.write_packed(manifest, pickle.dumps(_Evil())))
         _rehash(bundle, rel)
         return rel
@@ -315,14 +319,15 @@ def test_a_known_job_that_is_not_done_takes_the_bundles_result(
     with Workspace.resolve(ws) as w, w.store().session() as s:
         key = s.scalars(select(Evaluation.job_key).order_by(Evaluation.job_key)).first()
         rows = len(list(s.scalars(select(Evaluation).where(Evaluation.job_key == key))))
-        s.execute(Evaluation.__table__.delete().where(Evaluation.job_key == key))
+        s.execute(delete(Evaluation).where(Evaluation.job_key == key))
         s.execute(update(Job).where(Job.key == key).values(status="pending"))
     (ws / "artifacts" / "returns" / f"{key}.npz").unlink()  # as a driver killed mid-job left it
     result = _cli("import", exported, "-w", ws, "--no-track")
     assert result.exit_code == 0, result.output
     assert "0 new, 1 completed, 11 left as they were; 1 artefact files" in result.output
     with Workspace.resolve(ws) as w, w.store().session() as s:
-        assert s.get(Job, key).status == "done"
+        job = s.get(Job, key)
+        assert job is not None and job.status == "done"
         assert len(list(s.scalars(select(Evaluation).where(Evaluation.job_key == key)))) == rows
     assert (ws / "artifacts" / "returns" / f"{key}.npz").exists()
     # a job another driver is running is not taken from it
