@@ -113,6 +113,10 @@ well: a count costs about a fifth of a search within the cut-off and as much as 
 (benchmarks/results/calibration.md)."""
 PRUNE_PAUSE = 7
 """Batches :meth:`CCNN.select_actions` searches in full after one that saved too little."""
+PRUNE_MIN_BATCH = 64
+"""Batches of fewer states :meth:`CCNN.select_actions` searches in full: the count's fixed cost
+per call outweighs what it saves (a CartPole evaluation job of 75 episodes: 0.93x the full
+search's time with pruning at every batch size)."""
 
 
 @numba.njit(cache=True, nogil=True)
@@ -434,14 +438,16 @@ class CCNN(BaseCalibrator):
         end are searched, the rest cannot be the first maximum (:func:`_finish`). When a batch
         still searched more than :data:`PRUNE_MAX_SEARCHED` of its look-ups within the cut-off
         (or had none), the next :data:`PRUNE_PAUSE` batches are searched in full, as
-        :meth:`offsets_with_fallback` searches (the counts would cost more than they save):
-        the same answers either way."""
+        :meth:`offsets_with_fallback` searches (the counts would cost more than they save),
+        and so is a batch of fewer than :data:`PRUNE_MIN_BATCH` states: the same answers
+        either way."""
         self._check_fitted()
         x = check_obs(obs, self.obs_dim)
         qv = np.ascontiguousarray(q, dtype=np.float64)
         if qv.shape != (x.shape[0], self.n_actions):
             raise ValueError(f"q must have shape ({x.shape[0]}, {self.n_actions}), got {qv.shape}")
-        if abstains(self.fallback_auto_) or self._trees is None or not x.shape[0]:
+        if abstains(self.fallback_auto_) or self._trees is None or x.shape[0] < PRUNE_MIN_BATCH:
+            self._searched = x.shape[0]
             return super().select_actions(qv, x)
         if self._prune_pause > 0:
             self._prune_pause -= 1

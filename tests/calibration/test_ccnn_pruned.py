@@ -7,6 +7,8 @@ Q-values whose gaps decide most states, and with exact and one-ulp near ties."""
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+
 import numpy as np
 import pytest
 from calibration_synth import mlp_q
@@ -15,6 +17,7 @@ from hypothesis import strategies as st
 from test_ccnn_fast import _brute_offsets, _env_transitions
 
 from ccalib.calibration import CCNN, CCDisc
+from ccalib.calibration import ccnn as ccnn_module
 from ccalib.calibration.base import calibrated_actions
 from ccalib.calibration.embedding import Layers
 from ccalib.calibration.kdtree import StateTree
@@ -29,6 +32,15 @@ OPTIONS = {
     "action-as-feature": {"action_as_feature": True, "k": 25, "max_distance_quantile": 0.99},
     "action-as-feature-winsorised": {"action_as_feature": True, "winsorise": 0.01, "alpha": 0.2},
 }
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _prune_small_batches() -> Iterator[None]:
+    """The pruning at every batch size (by default a batch under PRUNE_MIN_BATCH states is
+    searched in full), so the small batches here exercise it."""
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(ccnn_module, "PRUNE_MIN_BATCH", 1)
+        yield
 
 
 def _full(nn: CCNN, q: np.ndarray, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -241,3 +253,16 @@ def test_the_evaluation_and_other_calibrators_select_through_the_same_path() -> 
         np.testing.assert_array_equal(got, (q - off).argmax(axis=1))
         np.testing.assert_array_equal(got_mask, mask)
         np.testing.assert_array_equal(greedy(q_fn, cal)(obs), (q - off).argmax(axis=1))
+
+
+def test_a_small_batch_is_searched_in_full_with_the_same_answers() -> None:
+    t = _env_transitions("CartPole-v1", 1_500, seed=14)
+    nn = CCNN(k=25).fit(t, mlp_q(t.obs_dim, 2, 1), 0.99)
+    obs = _queries("CartPole-v1")[:10]
+    q = 1e3 * mlp_q(t.obs_dim, 2, 2)(obs)
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(ccnn_module, "PRUNE_MIN_BATCH", 64)
+        got = nn.select_actions(q, obs)
+        assert nn._searched == obs.shape[0]
+    for x, y in zip(got, _full(nn, q, obs), strict=True):
+        np.testing.assert_array_equal(x, y)
