@@ -45,7 +45,7 @@ def export(
     bundle that `ccalib import` loads into any results database."""
     import ccalib
     from service.store.bundle import BundleError, write_bundle
-    from service.store.bundles import export_files
+    from service.store.transfer import export_files
 
     if out_path.exists():
         raise fail(f"--out {out_path}: exists; give a new path", 2)
@@ -89,7 +89,7 @@ def import_(
     file's hash is checked first; jobs done there are left alone; any conflict refuses the
     whole bundle (exit 2) with nothing written. The imported jobs are then logged to MLflow."""
     from service.store.bundle import BundleError, read_bundle
-    from service.store.bundles import import_bundle
+    from service.store.transfer import import_bundle
 
     try:
         bundle = read_bundle(bundle_path)
