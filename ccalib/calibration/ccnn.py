@@ -115,8 +115,8 @@ PRUNE_PAUSE = 7
 """Batches :meth:`CCNN.select_actions` searches in full after one that saved too little."""
 PRUNE_MIN_BATCH = 64
 """Batches of fewer states :meth:`CCNN.select_actions` searches in full: the count's fixed cost
-per call outweighs what it saves (a CartPole evaluation job of 75 episodes: 0.93x the full
-search's time with pruning at every batch size)."""
+per call outweighs what it saves (a CartPole evaluation job of 75 episodes took 7 % longer than
+with the full search when every batch size was pruned)."""
 
 
 @numba.njit(cache=True, nogil=True)
