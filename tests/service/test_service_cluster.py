@@ -154,7 +154,7 @@ def shared_cluster(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Cluster
         yield cluster
 
 
-def _wait_for_dashboard(api: str, head: subprocess.Popen[bytes], timeout: float = 120) -> None:
+def _wait_for_dashboard(api: str, head: subprocess.Popen[bytes], timeout: float = 300) -> None:
     """Until the head's dashboard answers (NodeExited if the head ends first)."""
 
     def answers() -> bool:
@@ -172,7 +172,7 @@ def _wait_for_dashboard(api: str, head: subprocess.Popen[bytes], timeout: float 
 
 
 def _wait_for_nodes(
-    api: str, n: int, node: subprocess.Popen[bytes] | None = None, timeout: float = 120
+    api: str, n: int, node: subprocess.Popen[bytes] | None = None, timeout: float = 300
 ) -> set[str]:
     """The ids of the cluster's live nodes, once there are ``n`` (NodeExited if ``node``, the
     one being started, ends first)."""

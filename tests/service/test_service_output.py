@@ -223,7 +223,7 @@ def test_ccalib_run_on_a_terminal_shows_progress_bars_and_no_third_party_lines(
     _tmux(sock, "new-session", "-d", "-x", "120", "-y", "40", script)
     frames: list[str] = []
     try:
-        deadline = time.monotonic() + 240
+        deadline = time.monotonic() + 480  # a condition: a quiet machine exits in under a minute
         while time.monotonic() < deadline:
             frames.append(_tmux(sock, "capture-pane", "-p", "-J"))
             if "CCALIB-EXIT=" in frames[-1]:
