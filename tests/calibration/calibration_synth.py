@@ -55,3 +55,28 @@ def clipped_kth(values, alpha: float) -> float:
     """The calibrators' rule, slowly: k-th smallest with k clipped to n."""
     s = sorted(float(v) for v in values)
     return s[min(exact_k(len(s), alpha), len(s)) - 1]
+
+
+def env_transitions(env_id: str, n: int, seed: int) -> Transitions:
+    """n transitions of a uniformly random policy in the real env (its state geometry)."""
+    import gymnasium as gym
+
+    env = gym.make(env_id)
+    rng = np.random.default_rng(seed)
+    obs, _ = env.reset(seed=seed)
+    rows = []
+    for _ in range(n):
+        a = int(rng.integers(env.action_space.n))
+        nxt, r, term, trunc, _ = env.step(a)
+        rows.append((obs, a, r, nxt, term, trunc))
+        obs = env.reset(seed=int(rng.integers(2**31)))[0] if term or trunc else nxt
+    env.close()
+    cols = list(zip(*rows, strict=True))
+    return Transitions(
+        obs=np.array(cols[0]),
+        actions=np.array(cols[1]),
+        rewards=np.array(cols[2], dtype=np.float64),
+        next_obs=np.array(cols[3]),
+        terminated=np.array(cols[4]),
+        truncated=np.array(cols[5]),
+    )

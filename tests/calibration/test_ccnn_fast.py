@@ -8,39 +8,16 @@ from __future__ import annotations
 
 import copy
 
-import gymnasium as gym
 import numpy as np
 import pytest
+from calibration_synth import env_transitions as _env_transitions
 from calibration_synth import mlp_q
 
-from ccalib.calibration import CCNN, Transitions
+from ccalib.calibration import CCNN
 from ccalib.calibration.kdtree import StateTree
 from ccalib.calibration.knn import ckdtree_sqdist, inclusive_bound
 
 ENVS = {"CartPole-v1": 4, "Acrobot-v1": 6, "MountainCar-v0": 2, "LunarLander-v3": 8}
-
-
-def _env_transitions(env_id: str, n: int, seed: int) -> Transitions:
-    """n transitions of a uniformly random policy in the real env."""
-    env = gym.make(env_id)
-    rng = np.random.default_rng(seed)
-    obs, _ = env.reset(seed=seed)
-    rows = []
-    for _ in range(n):
-        a = int(rng.integers(env.action_space.n))
-        nxt, r, term, trunc, _ = env.step(a)
-        rows.append((obs, a, r, nxt, term, trunc))
-        obs = env.reset(seed=int(rng.integers(2**31)))[0] if term or trunc else nxt
-    env.close()
-    cols = list(zip(*rows, strict=True))
-    return Transitions(
-        obs=np.array(cols[0]),
-        actions=np.array(cols[1]),
-        rewards=np.array(cols[2], dtype=np.float64),
-        next_obs=np.array(cols[3]),
-        terminated=np.array(cols[4]),
-        truncated=np.array(cols[5]),
-    )
 
 
 def _brute_offsets(nn: CCNN, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
