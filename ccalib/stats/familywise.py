@@ -116,6 +116,19 @@ def family_replicates(
     return theta, replicates(arr, stat, check_reps(reps), as_generator(seed))
 
 
+def _defined(b: np.ndarray) -> np.ndarray:
+    """The (reps, m) replicates without the rows that hold a NaN, with a warning if any."""
+    keep = ~np.isnan(b).any(axis=1)
+    if not keep.all():
+        warnings.warn(
+            f"{int((~keep).sum())} bootstrap resample(s) had an undefined statistic and were "
+            "dropped",
+            RuntimeWarning,
+            stacklevel=3,
+        )
+    return b[keep]
+
+
 def simultaneous_intervals(
     theta: object, boot: object, level: float = 0.95, *, scale: Scale = "standardised"
 ) -> tuple[np.ndarray, np.ndarray, float]:
@@ -142,15 +155,7 @@ def simultaneous_intervals(
         raise ValueError(f"theta must be finite, shape ({b.shape[1]},); got {t.shape}")
     if scale not in ("standardised", "absolute"):
         raise ValueError(f"scale must be 'standardised' or 'absolute'; got {scale!r}")
-    keep = ~np.isnan(b).any(axis=1)
-    if not keep.all():
-        warnings.warn(
-            f"{int((~keep).sum())} bootstrap resample(s) had an undefined statistic and were "
-            "dropped",
-            RuntimeWarning,
-            stacklevel=2,
-        )
-        b = b[keep]
+    b = _defined(b)
     if len(b) < 2:
         raise ValueError("fewer than 2 bootstrap replicates have a defined statistic")
     s = b.std(axis=0, ddof=1) if scale == "standardised" else np.ones(b.shape[1])
@@ -181,15 +186,7 @@ def simultaneous_percentile_intervals(
         ``(lo, hi, tail)``: (m,) bounds and ``tail = j / R``, the per-method tail share.
     """
     b = _boot(boot)
-    keep = ~np.isnan(b).any(axis=1)
-    if not keep.all():
-        warnings.warn(
-            f"{int((~keep).sum())} bootstrap resample(s) had an undefined statistic and were "
-            "dropped",
-            RuntimeWarning,
-            stacklevel=2,
-        )
-        b = b[keep]
+    b = _defined(b)
     reps = len(b)
     if reps < 2:
         raise ValueError("fewer than 2 bootstrap replicates have a defined statistic")
